@@ -1,0 +1,246 @@
+"""Normalized advantage functions (NAF): continuous Q-learning with an analytic argmax (thesis 3.1).
+
+Q-function (Eq. 3.3)::
+
+    Q(s, a) = A(s, a) + V(s),    A(s, a) = -1/2 (a - mu(s))^T P(s) (a - mu(s)),    P = L L^T
+
+with ``L(s)`` lower triangular, its entries from a linear output layer, its diagonal
+exponentiated, so P is positive definite and ``argmax_a Q(s, a) = mu(s)`` (Eq. 3.2). We compute
+``A = -1/2 ||L^T (a - mu)||^2`` and never form P in the loss.
+
+Learning (Algorithm 1): minibatches from the replay buffer, target ``y = r + gamma (1 -
+terminated) V'(s')`` with ``V'`` the value head of the target network (only a real terminal state
+stops the bootstrap, a time-limit truncation does not), loss ``mean (y - Q(s, a))^2``, one Adam
+step, then the soft target update ``theta' <- tau theta + (1 - tau) theta'``. The loop runs the
+``I`` updates of an env step in one compiled ``lax.scan``.
+
+Exploration (3.1.1): ``a = mu(s) + N_t`` with N an Ornstein-Uhlenbeck process (default) or
+Gaussian noise; with ``precision_noise`` (NAF-P) the innovations of the OU process are drawn from
+the Boltzmann policy of Eq. 3.4, ``N(0, c P(s)^-1)``, with an adaptive scale ``c`` (see
+:meth:`NAF.act` and the chapter README).
+
+Networks (3.3): "two layers of 200 ReLU to produce each of the output parameters ... the value
+function V, the advantage matrix L, and the mean mu": by default three separate 2x200 networks;
+``shared_torso`` is the option of one 2x200 network with all outputs on its last layer.
+``batch_norm`` (swept on/off in 3.3.1; the thesis does not say where) normalizes the input of every
+layer of every network (as in the author's rllab++ code, REFERENCE.md); see the README for the
+train/test-mode choices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.scipy.linalg import solve_triangular
+
+from common.nets import mlp_flops, mlp_init, soft_update
+from common.noise import NoiseState, noise_init, noise_reset, noise_step
+from common.replay import replay_sample
+from papers.naf_icml16.hparams import NAFConfig
+
+BN_EPS = 1e-5  # variance floor of batch normalization (the usual value; not a swept hyperparameter)
+
+
+class NAFState(NamedTuple):
+    params: dict       # name -> {"layers": mlp params, "bn": [{"scale", "offset"}] per layer (empty without BN)}
+    target: dict       # the target network Q' (same structure)
+    stats: dict        # name -> [{"mean", "var"}] running batch-norm statistics per layer (empty without BN)
+    target_stats: dict
+    opt: optax.OptState
+    noise: NoiseState
+    precision_scale: jax.Array  # NAF-P: running mean of tr(P(s)^-1) / n over visited states (float32)
+    acts: jax.Array    # exploring env steps taken (int32): NAF-P switches on at precision_start
+    step: jax.Array    # gradient steps taken (int32)
+
+
+def l_matrix(l_flat: jax.Array, n: int) -> jax.Array:
+    """Lower-triangular L (Eq. 3.3) from the ``n (n + 1) / 2`` linear outputs, diagonal exponentiated."""
+    rows, cols = jnp.tril_indices(n)
+    raw = jnp.zeros(l_flat.shape[:-1] + (n, n), l_flat.dtype).at[..., rows, cols].set(l_flat)
+    return jnp.where(jnp.eye(n, dtype=bool), jnp.exp(raw), raw)
+
+
+def advantage(l_mat: jax.Array, mu: jax.Array, action: jax.Array) -> jax.Array:
+    """A(s, a) = -1/2 (a - mu)^T L L^T (a - mu) = -1/2 ||L^T (a - mu)||^2 (Eq. 3.3)."""
+    u = jnp.einsum("...ji,...j->...i", l_mat, action - mu)
+    return -0.5 * jnp.sum(u * u, axis=-1)
+
+
+def _layer_norm_apply(bn, stats, h, train: bool, decay: float):
+    """Batch normalization of ``h`` (batch statistics if ``train``, running ones otherwise)."""
+    if train:
+        axes = tuple(range(h.ndim - 1))
+        mean, var = jnp.mean(h, axis=axes), jnp.var(h, axis=axes)
+        new = {"mean": decay * stats["mean"] + (1 - decay) * jax.lax.stop_gradient(mean),
+               "var": decay * stats["var"] + (1 - decay) * jax.lax.stop_gradient(var)}
+    else:
+        mean, var, new = stats["mean"], stats["var"], stats
+    shape = (1,) * (h.ndim - 1) + (-1,)
+    h = (h - mean.reshape(shape)) * jax.lax.rsqrt(var.reshape(shape) + BN_EPS)
+    return h * bn["scale"].reshape(shape) + bn["offset"].reshape(shape), new
+
+
+def _net_apply(net, stats, x, train: bool, decay: float):
+    """An MLP (ReLU hidden, linear output) with optional batch norm before every layer."""
+    h, new_stats = x, []
+    for i, layer in enumerate(net["layers"]):
+        if net["bn"]:
+            h, st = _layer_norm_apply(net["bn"][i], stats[i], h, train, decay)
+            new_stats.append(st)
+        h = h @ layer["w"] + layer["b"].reshape((1,) * (h.ndim - 1) + (-1,))
+        if i < len(net["layers"]) - 1:
+            h = jax.nn.relu(h)
+    return h, new_stats
+
+
+@dataclass(frozen=True)
+class NAF:
+    """NAF learner (Algorithm 1): pure functions closed over a static config."""
+
+    cfg: NAFConfig
+    obs_dim: int
+    act_dim: int
+
+    health_metrics = ("loss", "q_mean")  # computed on every update: the loop's NaN guard
+
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.batch_size
+
+    @property
+    def updates_per_step(self) -> int:
+        return self.cfg.updates_per_step
+
+    @property
+    def n_l(self) -> int:
+        return self.act_dim * (self.act_dim + 1) // 2
+
+    def _heads(self) -> dict[str, int]:
+        """Output sizes per network: V (1), mu (n), L (n(n+1)/2); one network with all three if shared."""
+        sizes = {"v": 1, "mu": self.act_dim, "l": self.n_l}
+        return {"vml": sum(sizes.values())} if self.cfg.shared_torso else sizes
+
+    # ------------------------------------------------------------------ networks
+    def init(self, key: jax.Array) -> NAFState:
+        c = self.cfg
+        knet, kn = jax.random.split(key)
+        params, stats = {}, {}
+        for k, (name, out) in zip(jax.random.split(knet, len(self._heads())), self._heads().items(), strict=True):
+            layers = mlp_init(k, self.obs_dim, c.hidden, out, final_init=c.final_init)
+            ins = [layer["w"].shape[0] for layer in layers] if c.batch_norm else []
+            params[name] = {"layers": layers,
+                            "bn": [{"scale": jnp.ones((d,)), "offset": jnp.zeros((d,))} for d in ins]}
+            stats[name] = [{"mean": jnp.zeros((d,)), "var": jnp.ones((d,))} for d in ins]
+        copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (no aliasing: the loop donates buffers)
+        return NAFState(params, copy(params), stats, copy(stats), self._opt().init(params),
+                        noise_init(kn, self.act_dim), jnp.ones((), jnp.float32), jnp.zeros((), jnp.int32),
+                        jnp.zeros((), jnp.int32))
+
+    def _opt(self):
+        return optax.adam(self.cfg.lr)
+
+    def outputs(self, params, stats, obs, train: bool = False):
+        """``(V(s), mu(s), L(s), new running stats)``; ``train`` uses batch statistics (BN only).
+
+        mu has a tanh output so the greedy action lies in the action box ``[-1, 1]^n`` (ours, as
+        DDPG's actor; the thesis is silent). Without batch norm ``train`` changes nothing.
+        """
+        outs, new_stats = {}, {}
+        for name in self._heads():
+            outs[name], new_stats[name] = _net_apply(params[name], stats[name], obs, train, self.cfg.bn_decay)
+        if self.cfg.shared_torso:
+            o = outs["vml"]
+            outs = {"v": o[..., :1], "mu": o[..., 1:1 + self.act_dim], "l": o[..., 1 + self.act_dim:]}
+        return outs["v"][..., 0], jnp.tanh(outs["mu"]), l_matrix(outs["l"], self.act_dim), new_stats
+
+    def value(self, params, stats, obs) -> jax.Array:
+        """V(s) in test mode (running BN statistics); with separate networks only V's is evaluated."""
+        if self.cfg.shared_torso:
+            return self.outputs(params, stats, obs)[0]
+        return _net_apply(params["v"], stats["v"], obs, False, self.cfg.bn_decay)[0][..., 0]
+
+    def q(self, params, stats, obs, action, train: bool = False):
+        """Q(s, a) = A(s, a) + V(s) (Eq. 3.3)."""
+        v, mu, l_mat, _ = self.outputs(params, stats, obs, train)
+        return v + advantage(l_mat, mu, action)
+
+    def precision(self, params, stats, obs) -> jax.Array:
+        """P(s) = L(s) L(s)^T (for checks and analysis; the loss never forms it)."""
+        _, _, l_mat, _ = self.outputs(params, stats, obs)
+        return l_mat @ jnp.swapaxes(l_mat, -1, -2)
+
+    # ------------------------------------------------------------------ acting
+    def episode_start(self, state: NAFState) -> NAFState:
+        return state._replace(noise=noise_reset(state.noise))
+
+    def act(self, state: NAFState, obs: jax.Array, explore: bool) -> tuple[NAFState, jax.Array]:
+        """mu(s), plus exploration noise (clipped to the action box) if ``explore``.
+
+        NAF-P (3.1.1): the OU innovation is ``L(s)^-T z / sqrt(m)`` with ``z ~ N(0, I)``, a sample
+        of ``N(0, P(s)^-1 / m)``; ``m`` is a running mean (rate ``precision_rate``) of ``tr(P^-1)/n``
+        over the visited states. The OU process then scales it by ``noise_sigma``, so its
+        covariance is ``c P(s)^-1`` with ``c = sigma^2 / m``: the shape of the noise (its
+        correlations, and how it varies between states) follows P, its overall size stays that of
+        the plain OU noise however P's scale drifts -- the "adaptive-scaling trick" the thesis
+        names without describing. Before ``precision_start`` exploring steps the innovations are
+        standard normal (plain OU), while ``m`` is already tracked.
+        """
+        c = self.cfg
+        _, mu, l_mat, _ = self.outputs(state.params, state.stats, obs)
+        if not explore:
+            return state, mu
+        innovation, scale = None, state.precision_scale
+        if c.precision_noise:
+            key, sub = jax.random.split(state.noise.key)
+            z = jax.random.normal(sub, (self.act_dim,), jnp.float32)
+            eye = jnp.eye(self.act_dim, dtype=jnp.float32)
+            l_inv = solve_triangular(l_mat, eye, lower=True)  # L^-1; tr(P^-1) = ||L^-1||_F^2
+            scale = (1 - c.precision_rate) * scale + c.precision_rate * jnp.sum(l_inv * l_inv) / self.act_dim
+            eps_p = solve_triangular(l_mat, z, lower=True, trans="T") / jnp.sqrt(scale)  # ~ N(0, P^-1 / m)
+            innovation = jnp.where(state.acts >= c.precision_start, eps_p, z)
+            state = state._replace(noise=state.noise._replace(key=key))
+        noise, eps = noise_step(state.noise, c.noise, c.noise_sigma, c.noise_theta, innovation)
+        return (state._replace(noise=noise, precision_scale=scale, acts=state.acts + 1),
+                jnp.clip(mu + eps, -1.0, 1.0))
+
+    # ------------------------------------------------------------------ learning
+    def sample(self, replay, key):
+        return replay_sample(replay, key, self.cfg.batch_size)
+
+    def target_value(self, target, target_stats, batch) -> jax.Array:
+        """y = reward_scale * r + gamma * (1 - terminated) * V'(s') (Algorithm 1), V' of the target net."""
+        c = self.cfg
+        v_next = self.value(target, target_stats, batch["next_obs"])
+        return c.reward_scale * batch["reward"] + c.gamma * (1.0 - batch["terminated"]) * v_next
+
+    def loss(self, params, stats, y, batch):
+        """L = mean_i (y_i - Q(s_i, a_i))^2 (Algorithm 1); returns (loss, (Q, V, L, new stats))."""
+        v, mu, l_mat, new_stats = self.outputs(params, stats, batch["obs"], train=True)
+        q = v + advantage(l_mat, mu, batch["action"])
+        return jnp.mean((jax.lax.stop_gradient(y) - q) ** 2), (q, v, l_mat, new_stats)
+
+    def update(self, state: NAFState, batch: dict) -> tuple[NAFState, dict]:
+        """One Adam step on the Q loss, then the soft target update (Algorithm 1's inner loop)."""
+        c = self.cfg
+        y = self.target_value(state.target, state.target_stats, batch)
+        (loss, (q, v, l_mat, stats)), g = jax.value_and_grad(self.loss, has_aux=True)(state.params, state.stats, y, batch)
+        upd, opt = self._opt().update(g, state.opt, state.params)
+        params = optax.apply_updates(state.params, upd)
+        log_diag = jnp.log(jnp.diagonal(l_mat, axis1=-2, axis2=-1))
+        new = state._replace(params=params, target=soft_update(state.target, params, c.tau), stats=stats,
+                             target_stats=soft_update(state.target_stats, stats, c.tau), opt=opt,
+                             step=state.step + 1)
+        # log_l_diag_max: the largest log-diagonal entry of L in the batch, the early sign of the
+        # precision blowing up that precedes the NaN divergence public ports report.
+        return new, {"loss": loss, "q_mean": jnp.mean(q), "v_mean": jnp.mean(v),
+                     "log_l_diag_max": jnp.max(log_diag)}
+
+    def update_flops(self) -> int:
+        """Matmul FLOPs of one :meth:`update`: target V' forward + online forward and backward (3F)."""
+        B = self.cfg.batch_size
+        flops = {name: mlp_flops(self.obs_dim, self.cfg.hidden, out, B) for name, out in self._heads().items()}
+        return int(flops.get("v", flops.get("vml", 0)) + 3 * sum(flops.values()))
