@@ -63,7 +63,11 @@ class DDPGConfig:
 PRESETS: dict[str, dict] = {
     "ddpg_paper": {},
     # Thesis 3.3: "two layers of 200 ReLU ... the Q-function and policy in DDPG"; I = 5 for DDPG too.
-    "ch3": {"actor_hidden": (200, 200), "critic_hidden": (200, 200), "updates_per_step": 5},
+    # No critic weight decay: the author's rllab++ DDPG has none (REFERENCE.md); with the DDPG
+    # paper's 1e-2 and the small returns of the Table 3.1 tasks (cartpole ~ -2) the decay term
+    # outweighs the TD gradient (papers/naf_icml16/README.md: DDPG stayed at the random level).
+    "ch3": {"actor_hidden": (200, 200), "critic_hidden": (200, 200), "updates_per_step": 5,
+            "critic_weight_decay": 0.0},
     # Thesis A.4.1: deterministic 100-50 tanh policy with tanh output, 100-100 ReLU critic, batch 64,
     # tau 0.001; critic Adam lr 1e-4 (HalfCheetah/Ant/Humanoid; 1e-3 Walker2d: override per task).
     # REFERENCE.md (rllab++ DDPG): OU sigma 0.3, actor lr 1e-3, no weight decay.

@@ -15,7 +15,9 @@ same run on the same machine:
 3. (with ``cleanrl``) the issue-2 speed targets: >= 1.8x the env steps/s of CleanRL's JAX DDPG
               script, and an update kernel at >= 80% of the matmul throughput; and what fusing
               the updates of k env steps (``LoopConfig(update_every=k)``) buys.
-4. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
+4. ``ch3``    chapter 3's NAF and DDPG (I = 5, 2x200 nets) on the chapter's reacher: loop env
+              steps/s, us per update of each update scan, and the task's own stepping rate.
+5. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
 
 Medians over interleaved repeats keep the numbers usable on a shared machine; the load average
 is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread options
@@ -54,7 +56,7 @@ from common.replay import replay_init, transition_spec
 
 TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
-SECTIONS = ("loop", "matmul", "tasks")
+SECTIONS = ("loop", "matmul", "ch3", "tasks")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
 # machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
 CLEANRL_REF_SPS = (214.0, 240.0)
@@ -139,13 +141,13 @@ def matmul_chain(batch: int, width: int, n: int, parallel: int = 1):
     return (lambda: chain(hs, w)), 2.0 * batch * width * width * n * parallel
 
 
-def update_scan(preset: str, obs_dim: int, act_dim: int, n: int):
-    """The compiled DDPG update scan on its own: ``n`` updates with minibatch sampling inside, state donated.
+def update_scan(agent, n: int):
+    """An agent's compiled update scan on its own: ``n`` updates with minibatch sampling inside, state donated.
 
     The same computation as the loop's update call (common.loop.make_step_fns), minus its metric
     sums and finiteness check, on a replay full of random transitions.
     """
-    agent = DDPG(ddpg_config(preset), obs_dim, act_dim)
+    obs_dim, act_dim = agent.obs_dim, agent.act_dim
     spec = transition_spec(obs_dim, act_dim)
     cap, rng = 100_000, np.random.default_rng(0)
     data = {k: rng.standard_normal((cap, *shape)) for k, (shape, _) in spec.items()}
@@ -184,9 +186,12 @@ class Kernels:
         self.tagged: dict[str, dict[str, list[float]]] = {}  # tag -> key -> times of rounds given that tag
 
     def add_update(self, preset: str) -> str:
-        key = f"update:{preset}"
+        return self.add_agent(f"update:{preset}", DDPG(ddpg_config(preset), self.obs_dim, self.act_dim))
+
+    def add_agent(self, key: str, agent) -> str:
+        """The update scan of any agent with ``update_flops()`` (DDPG, NAF), under ``key``."""
         if key not in self.items:
-            call, agent = update_scan(preset, self.obs_dim, self.act_dim, self.dur.scan_updates)
+            call, agent = update_scan(agent, self.dur.scan_updates)
             self.items[key] = (call, agent.update_flops() * self.dur.scan_updates, self.dur.scan_updates, agent)
         return key
 
@@ -219,7 +224,8 @@ class Kernels:
                "gflops_rounds": [flops / t / 1e9 for t in ts]}
         if agent is not None:
             rec.update(us_per_update=med / n * 1e6, updates_per_s=n / med, flops_per_update=agent.update_flops(),
-                       batch=agent.cfg.batch_size, hidden=list(agent.cfg.critic_hidden))
+                       batch=agent.cfg.batch_size,
+                       hidden=list(getattr(agent.cfg, "critic_hidden", None) or agent.cfg.hidden))
         else:
             rec["us_per_product"] = med / n * 1e6
         return rec
@@ -269,8 +275,9 @@ class _StepClock(gym.Wrapper):
         return out
 
 
-def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0) -> dict:
-    """Env steps/s of :func:`common.loop.run` with DDPG ``preset`` on HalfCheetah after learning starts.
+def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0, agent=None, task: str = TASK,
+               metric_names: tuple[str, ...] = METRIC_NAMES) -> dict:
+    """Env steps/s of :func:`common.loop.run` with DDPG ``preset`` (or ``agent``) on ``task`` after learning starts.
 
     The timed window starts 100 steps after learning starts and ends at the last training step.
     ``learning_starts`` is a multiple of HalfCheetah's 1000-step episodes, so both update calls
@@ -279,10 +286,10 @@ def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0
     resets and boundary calls); the single evaluation (1 episode) and the final checkpoint come
     after the last step, outside it.
     """
-    agent = DDPG(ddpg_config(preset), tasks.spec(TASK).obs_dim, tasks.spec(TASK).act_dim)
-    if dur.learning_starts % tasks.spec(TASK).horizon:
-        raise ValueError(f"learning_starts={dur.learning_starts} must be a multiple of {TASK}'s horizon "
-                         f"{tasks.spec(TASK).horizon} (so no update call compiles inside the timed window)")
+    agent = agent or DDPG(ddpg_config(preset), tasks.spec(task).obs_dim, tasks.spec(task).act_dim)
+    if dur.learning_starts % tasks.spec(task).horizon:
+        raise ValueError(f"learning_starts={dur.learning_starts} must be a multiple of {task}'s horizon "
+                         f"{tasks.spec(task).horizon} (so no update call compiles inside the timed window)")
     start = dur.learning_starts + 100
     total = start + dur.loop_steps
     cfg = replace(LoopConfig(), {"total_steps": total, "learning_starts": dur.learning_starts, "eval_every": total,
@@ -291,7 +298,7 @@ def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0
     clocks = []
 
     def make_env(s: int) -> gym.Env:
-        env = tasks.make(TASK, seed=s)
+        env = tasks.make(task, seed=s)
         if s == seed:  # the training env (the eval env gets another seed)
             env = _StepClock(env)
             clocks.append(env)
@@ -299,8 +306,9 @@ def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0
 
     with tempfile.TemporaryDirectory(prefix="bench_loop_") as d:
         t0 = time.perf_counter()
-        run(agent, make_env, cfg, Path(d) / "run", seed, {"task": TASK, "method": "ddpg", "preset": preset,
-                                                          "agent": agent.cfg, "budget": "bench"}, METRIC_NAMES)
+        run(agent, make_env, cfg, Path(d) / "run", seed, {"task": task, "method": type(agent).__name__,
+                                                          "preset": preset, "agent": agent.cfg, "budget": "bench"},
+            metric_names)
         wall = time.perf_counter() - t0
     ts = np.asarray(clocks[0].times)
     window = ts[total - 1] - ts[start - 1]
@@ -339,6 +347,63 @@ def timed_loop(preset: str, dur: Durations, kern: Kernels, update_every: int = 1
             "mj_step_per_s": _median([mj_before["mj_step_per_s"], mj_after["mj_step_per_s"]]),
             "env_only_steps_per_s": _median([mj_before["env_steps_per_s"], mj_after["env_steps_per_s"]]),
             "frame_skip": mj_before["frame_skip"], "share_outside_updates": 1.0 - upd_s / lp["window_s"]}
+
+
+# ----------------------------------------------------------------------------- chapter 3
+CH3_TASK = "reacher"  # a Table 3.1 domain (100-step episodes, 3 actions)
+
+
+def ch3_agents() -> dict:
+    """NAF (defaults: 3x 2x200 ReLU, batch 64, I = 5) and the chapter's DDPG (preset ch3 at the same sweep point)."""
+    from papers.naf_icml16 import hparams
+    from papers.naf_icml16.naf import NAF
+
+    sp = tasks.spec(CH3_TASK)
+    ddpg = ddpg_config(hparams.DDPG_PRESET, **hparams.ddpg_overrides(*hparams.default_point()))
+    return {"naf": NAF(hparams.NAFConfig(), sp.obs_dim, sp.act_dim), "ddpg": DDPG(ddpg, sp.obs_dim, sp.act_dim)}
+
+
+def ch3_section(dur: Durations) -> dict:
+    """Chapter 3 training throughput: NAF vs DDPG loops at I = 5 on ``CH3_TASK``, kernels interleaved."""
+    from papers.naf_icml16.experiments import METRIC_NAMES as NAF_METRICS
+
+    agents = ch3_agents()
+    sp = tasks.spec(CH3_TASK)
+    kern = Kernels(dur, sp.obs_dim, sp.act_dim)
+    keys = {m: kern.add_agent(f"update:ch3-{m}", a) for m, a in agents.items()}
+    out = {}
+    for m, a in agents.items():
+        kern.rounds(list(keys.values()), (dur.rounds + 1) // 2, m)
+        _progress(f"ch3 loop {m} on {CH3_TASK} (I = {a.updates_per_step})")
+        lp = bench_loop("ch3", dur, agent=a, task=CH3_TASK, metric_names=NAF_METRICS if m == "naf" else METRIC_NAMES)
+        kern.rounds(list(keys.values()), dur.rounds // 2, m)
+        out[m] = {**lp, "kernel_around_loop": kern.summary(keys[m], m)}
+    env = tasks.bench_steps(CH3_TASK, seconds=2 * dur.mj_seconds)
+    for m in agents:
+        out[m]["kernel"] = kern.summary(keys[m])
+        out[m]["env_only_steps_per_s"] = env["env_steps_per_s"]
+    return out
+
+
+def print_ch3(res: dict) -> None:
+    ms = list(res)
+    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    rows = [
+        ["networks, batch", *g(lambda r: f"{r['kernel']['hidden']}, {r['kernel']['batch']}")],
+        ["updates per env step (I)", *g(lambda r: f"{r['updates_per_env_step']}")],
+        ["env steps/s, full loop after learning starts", *g(lambda r: f"{r['env_steps_per_s']:.0f}")],
+        [f"  same, {next(iter(res.values()))['chunk_steps']}-step chunks: median (min-max)",
+         *g(lambda r: "{:.0f} ({:.0f}-{:.0f})".format(
+            _median(r["env_steps_per_s_chunks"]), min(r["env_steps_per_s_chunks"]), max(r["env_steps_per_s_chunks"])))],
+        ["us per update, update scan alone", *g(lambda r: f"{r['kernel']['us_per_update']:.0f}")],
+        ["FLOPs per update (update_flops)", *g(lambda r: f"{r['kernel']['flops_per_update'] / 1e6:.1f} M")],
+        ["achieved GFLOP/s, update scan", *g(lambda r: f"{r['kernel']['gflops']:.1f}")],
+        [f"env steps/s, {CH3_TASK} alone (random actions)", *g(lambda r: f"{r['env_only_steps_per_s']:.0f}")],
+    ]
+    ratio = res["naf"]["env_steps_per_s"] / res["ddpg"]["env_steps_per_s"] if {"naf", "ddpg"} <= set(res) else float("nan")
+    print(_table(f"5. Chapter 3: NAF vs DDPG training loops on {CH3_TASK} at I = 5 (thesis 3.3)", ["", *ms], rows,
+                 note=f"NAF / DDPG env steps/s: {ratio:.2f}x (same loop, same machine, measured one after the other)."),
+          flush=True)
 
 
 # ----------------------------------------------------------------------------- tasks
@@ -515,6 +580,9 @@ def main(argv: list[str] | None = None) -> dict:
     if fused:
         out["update_every"] = {str(k): v for k, v in fused.items()}
         print_cleanrl(res, fused, out["kernels"])
+    if "ch3" in sections:
+        out["ch3"] = ch3_section(dur)
+        print_ch3(out["ch3"])
     if "tasks" in sections:
         out["tasks"] = tasks_section(dur)
         print_tasks(out["tasks"])

@@ -80,48 +80,56 @@ def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 # ----------------------------------------------------------------------------- budgets
 # Evaluations every 10 episodes (the resolution of "episodes to within 5%"), 10 deterministic
 # test episodes each (ours: the thesis gives no protocol). "local" starts learning after 1,000
-# steps (10 episodes) where the paper budget keeps rllab++'s 10,000 (LoopConfig default).
-def _every_episodes(n: int, task_list) -> dict:
-    return {t: {"loop.eval_every": n * tasks.spec(t).horizon} for t in task_list}
-
-
+# steps (10 episodes); "paper" keeps rllab++'s 10,000 (the LoopConfig default).
 _SMOKE = {"loop.total_steps": 600, "loop.learning_starts": 200, "loop.eval_every": 300, "loop.eval_episodes": 2,
           "loop.checkpoint_every": 300, "loop.progress_every_s": 0.0}
 _LOCAL = {"loop.learning_starts": 1_000, "loop.eval_episodes": 10, "loop.checkpoint_every": 10_000}
 _PAPER = {"loop.eval_episodes": 10, "loop.checkpoint_every": 50_000}
-# Local lengths (env steps): 200 episodes of cartpole and peg (Table 3.2: NAF within 5% after
-# 190 and 130 episodes, DDPG after 420 and 690), 300 of reacher (the table's 1,260-1,370 are out
-# of reach here). Paper: 3,000 episodes, past the table's largest count (2,450).
-_LOCAL_STEPS = {"cartpole": 20_000, "reacher": 30_000, "peg": 20_000}
+# Local lengths in episodes: 200 of cartpole and peg (Table 3.2: NAF within 5% after 190 and 130
+# episodes, DDPG after 420 and 690), 300 of reacher and of the others (the table's counts up to
+# 2,450 are out of reach here). Paper: 3,000 episodes, past the table's largest count (2,450).
+_LOCAL_EPISODES = {"cartpole": 200, "peg": 200}
+_LOCAL_DEFAULT_EPISODES = 300
 _PAPER_EPISODES = 3_000
+_EVAL_EVERY_EPISODES = 10
 
 
-def _task_overrides(steps: Mapping[str, int], every_episodes: int) -> dict:
-    ev = _every_episodes(every_episodes, steps)
-    return {t: {"loop.total_steps": n, **ev[t]} for t, n in steps.items()}
+def loop_overrides(budget: str, task: str) -> dict:
+    """The ``loop.*`` overrides of ``budget`` for ``task`` (any of the ten domains)."""
+    h = tasks.spec(task).horizon
+    if budget == "smoke":
+        return dict(_SMOKE)
+    if budget == "local":
+        n = _LOCAL_EPISODES.get(task, _LOCAL_DEFAULT_EPISODES)
+        return {**_LOCAL, "loop.total_steps": n * h, "loop.eval_every": _EVAL_EVERY_EPISODES * h}
+    if budget == "paper":
+        return {**_PAPER, "loop.total_steps": _PAPER_EPISODES * h, "loop.eval_every": _EVAL_EVERY_EPISODES * h}
+    raise ConfigError(f"unknown budget {budget!r}; known: smoke, local, paper")
 
 
-_PAPER_STEPS = {t: _PAPER_EPISODES * tasks.spec(t).horizon for t in TASKS}
-_LOCAL_TASKS = tuple(_LOCAL_STEPS)
+def _grid(budget: str, task_list, methods, seeds, **kw) -> Grid:
+    """A grid whose per-task loop settings are :func:`loop_overrides` (plus ``overrides``)."""
+    over = kw.pop("overrides", {})
+    return Grid(tuple(task_list), tuple(methods), tuple(seeds), overrides=over,
+                task_overrides={t: loop_overrides(budget, t) for t in task_list}, **kw)
 
+
+_LOCAL_TASKS = ("cartpole", "reacher", "peg")
 _TABLE_3_2_GRIDS = {
-    "smoke": Grid(("cartpole",), ("ddpg", "naf"), (0,), overrides=_SMOKE),
-    "local": Grid(_LOCAL_TASKS, ("ddpg", "naf"), (0, 1, 2), overrides=_LOCAL,
-                  task_overrides=_task_overrides(_LOCAL_STEPS, 10)),
-    "paper": Grid(TASKS, ("ddpg", "naf"), (0, 1, 2, 3, 4), overrides=_PAPER,
-                  task_overrides=_task_overrides(_PAPER_STEPS, 10)),
+    "smoke": _grid("smoke", ("cartpole",), ("ddpg", "naf"), (0,)),
+    "local": _grid("local", _LOCAL_TASKS, ("ddpg", "naf"), (0, 1, 2)),
+    "paper": _grid("paper", TASKS, ("ddpg", "naf"), (0, 1, 2, 3, 4)),
 }
 
 # Fig. 3.3: canada2d, where NAF-P helped; "did not make a significant difference on the other
-# domains" -> reacher and peg at the paper budget. NAF-P switches on at env step 50,000 (Fig. 3.3),
-# so the local budget runs 80,000 steps (533 episodes) of canada2d.
+# domains" -> reacher and peg too at the paper budget, with DDPG (the figure's reference line).
+# NAF-P switches on at env step 50,000 (Fig. 3.3), so the local budget runs 80,000 steps (533
+# episodes) of canada2d, NAF and NAF-P only (DDPG's canada2d curve is table_3_2's).
 _FIG_3_3_GRIDS = {
-    "smoke": Grid(("canada2d",), ("naf", "naf_p"), (0,), overrides={**_SMOKE, "agent.precision_start": 300},
-                  method_overrides={"naf": {"agent.precision_start": 50_000}}),
-    "local": Grid(("canada2d",), ("ddpg", "naf", "naf_p"), (0, 1, 2), overrides=_LOCAL,
-                  task_overrides=_task_overrides({"canada2d": 80_000}, 10)),
-    "paper": Grid(("canada2d", "reacher", "peg"), ("ddpg", "naf", "naf_p"), (0, 1, 2, 3, 4), overrides=_PAPER,
-                  task_overrides=_task_overrides({t: _PAPER_STEPS[t] for t in ("canada2d", "reacher", "peg")}, 10)),
+    "smoke": _grid("smoke", ("canada2d",), ("naf", "naf_p"), (0,), overrides={"agent.precision_start": 300}),
+    "local": Grid(("canada2d",), ("naf", "naf_p"), (0, 1, 2),
+                  task_overrides={"canada2d": {**loop_overrides("local", "canada2d"), "loop.total_steps": 80_000}}),
+    "paper": _grid("paper", ("canada2d", "reacher", "peg"), ("ddpg", "naf", "naf_p"), (0, 1, 2, 3, 4)),
 }
 
 
@@ -143,12 +151,10 @@ def _sweep_methods() -> dict[str, dict]:
 
 _SWEEP = _sweep_methods()
 _SWEEP_GRIDS = {
-    "smoke": Grid(("cartpole",), tuple(_SWEEP)[:2], (0,), overrides=_SMOKE,
-                  method_overrides={m: _SWEEP[m] for m in tuple(_SWEEP)[:2]}),
-    "local": Grid(("cartpole",), tuple(_SWEEP), (0,), overrides=_LOCAL, method_overrides=_SWEEP,
-                  task_overrides=_task_overrides({"cartpole": 20_000}, 10)),
-    "paper": Grid(TASKS, tuple(_SWEEP), (0, 1, 2), overrides=_PAPER, method_overrides=_SWEEP,
-                  task_overrides=_task_overrides(_PAPER_STEPS, 10)),
+    "smoke": _grid("smoke", ("cartpole",), tuple(_SWEEP)[:2], (0,),
+                   method_overrides={m: _SWEEP[m] for m in tuple(_SWEEP)[:2]}),
+    "local": _grid("local", ("cartpole",), tuple(_SWEEP), (0,), method_overrides=_SWEEP),
+    "paper": _grid("paper", TASKS, tuple(_SWEEP), (0, 1, 2), method_overrides=_SWEEP),
 }
 
 _METRIC = Metric("best_and_episodes_to_within", source="Table 3.2")

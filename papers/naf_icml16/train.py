@@ -1,0 +1,112 @@
+"""Chapter 3 (NAF) entry point: one (task, method, seed) run, or a named experiment grid.
+
+    python papers/naf_icml16/train.py --task reacher --method naf              # one run, local budget
+    python papers/naf_icml16/train.py --task canada2d --method naf_p --budget paper --seed 3
+    python papers/naf_icml16/train.py --task peg --method ddpg --ddpg.critic-lr 1e-4
+    python papers/naf_icml16/train.py --experiment table_3_2 --budget local --workers 2
+    python -m common.report table_3_2 --out papers/naf_icml16/results      # tables and plots
+
+Methods: ``naf`` (Algorithm 1), ``naf_p`` (NAF with precision-term exploration, 3.1.1) and
+``ddpg`` (the comparison, preset ``ch3``). A run writes its folder
+``runs/naf_icml16/single/<task>/<method>/seed<k>`` (config, metrics.csv, checkpoints,
+curve.png) and resumes with ``--resume``. The budget sets the loop (env steps, evaluation every
+10 episodes); ``--naf.*``, ``--ddpg.*`` and ``--loop.*`` override single fields.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from common import runs, sweep, tasks
+from common.config import ConfigError, replace
+from common.ddpg import DDPGConfig, ddpg_config
+from common.experiments import split_overrides
+from common.loop import DivergedError, LoopConfig, RunExistsError
+from common.report import best_and_episodes_to_within
+from common.train import plot_curve
+from papers.naf_icml16 import hparams
+from papers.naf_icml16.experiments import EXPERIMENTS, loop_overrides, run_one
+from papers.naf_icml16.hparams import NAFConfig
+
+PROG = "python papers/naf_icml16/train.py"
+SINGLE_RUN_EXPERIMENT = "single"  # one-cell runs: runs/naf_icml16/single/<task>/<method>/seed<k>
+
+
+@dataclass(frozen=True)
+class Args:
+    task: str = "reacher"
+    """One of the ten Table 3.1 domains (python -m common.tasks list)."""
+    method: str = "naf"
+    """naf, naf_p or ddpg."""
+    seed: int = 0
+    """Seed of the run (network init, exploration, environment)."""
+    budget: str = "local"
+    """smoke, local or paper: sets the loop (env steps, evaluation schedule)."""
+    experiment: str = ""
+    """Run a whole named grid through the shared sweep instead (table_3_2, fig_3_3, sweep_3_3_1)."""
+    workers: int = 2
+    """Parallel runs for --experiment."""
+    runs_root: Path = Path("runs")
+    """Root of the run folders."""
+    resume: bool = False
+    """Continue the run in its folder from its last checkpoint."""
+    naf: NAFConfig = NAFConfig()
+    ddpg: DDPGConfig = DDPGConfig()
+    loop: LoopConfig = LoopConfig()
+
+
+def _defaults(argv: list[str]) -> Args:
+    """Defaults that depend on --method, --task and --budget (pre-parsed)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    for name in ("method", "task", "budget"):
+        pre.add_argument(f"--{name}", default=getattr(Args, name))
+    known, _ = pre.parse_known_args(argv)
+    if known.method not in hparams.METHODS:
+        raise ConfigError(f"unknown method {known.method!r}; known: {list(hparams.METHODS)}")
+    if known.task not in tasks.names(3):
+        raise ConfigError(f"unknown chapter-3 task {known.task!r}; known: {tasks.names(3)}")
+    _, _, loop = split_overrides(loop_overrides(known.budget, known.task))
+    naf = hparams.naf_config(known.method if known.method in hparams.NAF_METHODS else "naf")
+    ddpg = ddpg_config(hparams.DDPG_PRESET, **hparams.ddpg_overrides(*hparams.default_point()))
+    return Args(method=known.method, task=known.task, budget=known.budget, naf=naf, ddpg=ddpg,
+                loop=replace(LoopConfig(), loop))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
+        if args.experiment:
+            if args.experiment not in EXPERIMENTS:
+                raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
+            return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
+                               "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
+        cfg = args.ddpg if args.method == "ddpg" else args.naf
+        over = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+        run_dir = runs.run_dir(args.runs_root, "naf_icml16", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+        row = run_one(args.task, args.seed, args.method, over, args.loop, run_dir, args.resume,
+                      {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                      meta={"command": f"{PROG} " + " ".join(argv)})
+    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError, sweep.SweepError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except DivergedError as e:
+        print(f"diverged: {e}", file=sys.stderr)
+        return 3
+    plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
+    m = runs.read_metrics(run_dir / "metrics.csv")
+    best, episodes = best_and_episodes_to_within(m["episodes"], m["eval_return"])
+    print(f"final eval return {row.get('eval_return')} after {row.get('env_steps')} env steps; best test reward "
+          f"{best:.4g}, reached within 5% after {episodes:.0f} episodes (Table 3.2's measures); "
+          f"metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,68 @@
+"""NAF training on a real chapter-3 task: it learns, NAF-P runs through the loop, a short run is
+pinned, and the chapter's command line reports bad input clearly."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import runs
+from common.config import replace
+from common.loop import LoopConfig
+from papers.naf_icml16.experiments import run_one
+
+REPO = Path(__file__).resolve().parents[1]
+TASK = "cartpole"  # Table 3.1 swing-up, 100-step episodes; random agent -2.15 (Table 3.2: -2.1)
+
+
+def _loop(**kw):
+    base = dict(total_steps=4000, learning_starts=1000, eval_every=1000, eval_episodes=3, checkpoint_every=2000,
+                progress_every_s=0.0)
+    return replace(LoopConfig(), {**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def naf_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("naf") / "run"
+    run_one(TASK, 0, "naf", {}, _loop(), d, False, {"budget": "test"})
+    return d
+
+
+def test_naf_gets_better(naf_run):
+    m = runs.read_metrics(naf_run / "metrics.csv")
+    first, last = m["eval_return"][0], m["eval_return"][-1]  # first eval: before any update
+    # A uniform-random cartpole agent scores -2.15 (common/tasks/README_ch3.md) and NAF's best in
+    # Table 3.2 is -0.604. 15,000 updates (3,000 env steps at I = 5) must clearly beat the start.
+    assert last > first + 0.4, (first, last)
+    assert last > -1.8, last
+    assert np.all(np.isfinite(m["loss"])) and np.all(np.isfinite(m["log_l_diag_max"]))
+
+
+def test_naf_short_run_regression(naf_run, num_regression):
+    m = runs.read_metrics(naf_run / "metrics.csv")
+    num_regression.check({k: m[k] for k in ("env_steps", "episodes", "eval_return", "loss", "q_mean", "v_mean")},
+                         default_tolerance={"rtol": 1e-3, "atol": 1e-4})
+
+
+def test_naf_p_runs_through_the_loop(tmp_path):
+    """NAF-P with the precision noise on from step 300: finite losses, the run completes."""
+    d = tmp_path / "run"
+    row = run_one(TASK, 0, "naf_p", {"precision_start": 300, "hidden": (32, 32)},
+                  _loop(total_steps=800, learning_starts=200, eval_every=400, eval_episodes=1), d, False, {})
+    assert int(row["env_steps"]) == 800
+    assert np.all(np.isfinite(runs.read_metrics(d / "metrics.csv")["loss"]))
+    assert runs.read_json(d / "config.json")["agent"]["precision_noise"] is True
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--method", "nafx"], "unknown method 'nafx'; known: ['naf', 'naf_p', 'ddpg']"),
+    (["--task", "HalfCheetah-v5"], "unknown chapter-3 task 'HalfCheetah-v5'"),
+    (["--experiment", "table_9"], "unknown experiment 'table_9'"),
+])
+def test_train_cli_bad_input(tmp_path, args, needle):
+    r = subprocess.run([sys.executable, "papers/naf_icml16/train.py", "--runs-root", str(tmp_path), *args],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr
