@@ -130,6 +130,7 @@ def test_presets_build_and_differ_only_where_cited():
     assert c5.actor_hidden == (300, 300) and c5.batch_size == 128 and c5.tau == 1e-3  # B.1.3
     c3 = ddpg_config("ch3")
     assert c3.actor_hidden == (200, 200) and c3.updates_per_step == 5  # thesis 3.3
+    assert c3.critic_weight_decay == 0.0  # rllab++ (REFERENCE.md)
     assert ddpg_config("cleanrl").final_init is None
 
 

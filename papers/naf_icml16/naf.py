@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from jax.scipy.linalg import solve_triangular
 
@@ -59,9 +60,12 @@ class NAFState(NamedTuple):
 
 def l_matrix(l_flat: jax.Array, n: int) -> jax.Array:
     """Lower-triangular L (Eq. 3.3) from the ``n (n + 1) / 2`` linear outputs, diagonal exponentiated."""
-    rows, cols = jnp.tril_indices(n)
-    raw = jnp.zeros(l_flat.shape[:-1] + (n, n), l_flat.dtype).at[..., rows, cols].set(l_flat)
-    return jnp.where(jnp.eye(n, dtype=bool), jnp.exp(raw), raw)
+    rows, cols = np.tril_indices(n)
+    diag = rows == cols
+    # exp of the diagonal entries only: exp of an off-diagonal entry above ~88 would overflow to
+    # inf and, although masked in the forward pass, give 0 * inf = NaN in the gradient.
+    vals = jnp.where(diag, jnp.exp(jnp.where(diag, l_flat, 0.0)), l_flat)
+    return jnp.zeros(l_flat.shape[:-1] + (n, n), l_flat.dtype).at[..., rows, cols].set(vals)
 
 
 def advantage(l_mat: jax.Array, mu: jax.Array, action: jax.Array) -> jax.Array:
