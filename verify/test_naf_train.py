@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import runs
+from common import runs, tasks
 from common.config import replace
 from common.loop import LoopConfig
 from papers.naf_icml16.experiments import run_one
@@ -66,3 +66,23 @@ def test_train_cli_bad_input(tmp_path, args, needle):
                        cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert needle in r.stderr
+
+
+def test_experiment_grids_match_the_thesis():
+    from papers.naf_icml16.experiments import EXPERIMENTS, TABLE_3_2_NUMBERS, loop_overrides
+
+    assert len(TABLE_3_2_NUMBERS) == 20  # Table 3.2: ten domains x (DDPG, NAF)
+    assert TABLE_3_2_NUMBERS[("peg", "naf")] == {"best_return": -0.438, "episodes_to_within": 130}
+    assert TABLE_3_2_NUMBERS[("cheetah", "ddpg")] == {"best_return": 8.23, "episodes_to_within": 1590}
+    local = EXPERIMENTS["table_3_2"].cells("local")
+    assert {(c.task, c.method) for c in local} == {(t, m) for t in ("cartpole", "reacher", "peg") for m in ("ddpg", "naf")}
+    assert len(local) == 18
+    steps = {c.task: c.overrides_dict["loop.total_steps"] for c in local}
+    assert steps == {"cartpole": 20_000, "reacher": 30_000, "peg": 20_000}
+    paper = EXPERIMENTS["table_3_2"].cells("paper")
+    assert all(c.overrides_dict["loop.total_steps"] == 3000 * tasks.spec(c.task).horizon for c in paper)
+    assert loop_overrides("paper", "cheetah")["loop.eval_every"] == 10 * tasks.spec("cheetah").horizon
+    sweep = EXPERIMENTS["sweep_3_3_1"].grids["local"]
+    assert len(sweep.methods) == 18 + 9  # NAF at all 18 points, DDPG at the 9 without batch norm
+    naf_p = [c for c in EXPERIMENTS["fig_3_3"].cells("local") if c.method == "naf_p"]
+    assert naf_p and all(c.overrides_dict["loop.total_steps"] == 80_000 for c in naf_p)  # past the 50,000 switch
