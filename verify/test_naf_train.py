@@ -85,4 +85,4 @@ def test_experiment_grids_match_the_thesis():
     sweep = EXPERIMENTS["sweep_3_3_1"].grids["local"]
     assert len(sweep.methods) == 18 + 9  # NAF at all 18 points, DDPG at the 9 without batch norm
     naf_p = [c for c in EXPERIMENTS["fig_3_3"].cells("local") if c.method == "naf_p"]
-    assert naf_p and all(c.overrides_dict["loop.total_steps"] == 80_000 for c in naf_p)  # past the 50,000 switch
+    assert naf_p and all(c.overrides_dict["loop.total_steps"] == 70_000 for c in naf_p)  # past the 50,000 switch

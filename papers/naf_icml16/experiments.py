@@ -123,12 +123,12 @@ _TABLE_3_2_GRIDS = {
 
 # Fig. 3.3: canada2d, where NAF-P helped; "did not make a significant difference on the other
 # domains" -> reacher and peg too at the paper budget, with DDPG (the figure's reference line).
-# NAF-P switches on at env step 50,000 (Fig. 3.3), so the local budget runs 80,000 steps (533
-# episodes) of canada2d, NAF and NAF-P only (DDPG's canada2d curve is table_3_2's).
+# NAF-P switches on at env step 50,000 (Fig. 3.3), so the local budget runs 70,000 steps (467
+# episodes: 20,000 with the precision noise) of canada2d, NAF and NAF-P only (DDPG has no canada2d run locally).
 _FIG_3_3_GRIDS = {
     "smoke": _grid("smoke", ("canada2d",), ("naf", "naf_p"), (0,), overrides={"agent.precision_start": 300}),
     "local": Grid(("canada2d",), ("naf", "naf_p"), (0, 1, 2),
-                  task_overrides={"canada2d": {**loop_overrides("local", "canada2d"), "loop.total_steps": 80_000}}),
+                  task_overrides={"canada2d": {**loop_overrides("local", "canada2d"), "loop.total_steps": 70_000}}),
     "paper": _grid("paper", ("canada2d", "reacher", "peg"), ("ddpg", "naf", "naf_p"), (0, 1, 2, 3, 4)),
 }
 

@@ -74,7 +74,7 @@ def advantage(l_mat: jax.Array, mu: jax.Array, action: jax.Array) -> jax.Array:
     return -0.5 * jnp.sum(u * u, axis=-1)
 
 
-def _layer_norm_apply(bn, stats, h, train: bool, decay: float):
+def _batch_norm(bn, stats, h, train: bool, decay: float):
     """Batch normalization of ``h`` (batch statistics if ``train``, running ones otherwise)."""
     if train:
         axes = tuple(range(h.ndim - 1))
@@ -93,7 +93,7 @@ def _net_apply(net, stats, x, train: bool, decay: float):
     h, new_stats = x, []
     for i, layer in enumerate(net["layers"]):
         if net["bn"]:
-            h, st = _layer_norm_apply(net["bn"][i], stats[i], h, train, decay)
+            h, st = _batch_norm(net["bn"][i], stats[i], h, train, decay)
             new_stats.append(st)
         h = h @ layer["w"] + layer["b"].reshape((1,) * (h.ndim - 1) + (-1,))
         if i < len(net["layers"]) - 1:
