@@ -15,9 +15,9 @@ same run on the same machine:
 3. (with ``cleanrl``) the issue-2 speed targets: >= 1.8x the env steps/s of CleanRL's JAX DDPG
               script, and an update kernel at >= 80% of the matmul throughput; and what fusing
               the updates of k env steps (``LoopConfig(update_every=k)``) buys.
-4. ``ch3``    chapter 3's NAF and DDPG (I = 5, 2x200 nets) on the chapter's reacher: loop env
+4. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
+5. ``ch3``    chapter 3's NAF and DDPG (I = 5, 2x200 nets) on the chapter's reacher: loop env
               steps/s, us per update of each update scan, and the task's own stepping rate.
-5. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
 
 Medians over interleaved repeats keep the numbers usable on a shared machine; the load average
 is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread options
@@ -25,7 +25,7 @@ is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread 
 thread pool as it is; the process's CPU affinity sets it (``taskset -c 0 python -m verify.bench``
 measures one core).
 
-    python -m verify.bench                       # everything, both presets (~2-3 minutes on 2 cores)
+    python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores)
     python -m verify.bench --quick               # smoke check (~1 minute)
     python -m verify.bench --preset cleanrl --sections loop --out bench.json
 """
@@ -56,7 +56,7 @@ from common.replay import replay_init, transition_spec
 
 TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
-SECTIONS = ("loop", "matmul", "ch3", "tasks")
+SECTIONS = ("loop", "matmul", "tasks", "ch3")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
 # machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
 CLEANRL_REF_SPS = (214.0, 240.0)
@@ -580,12 +580,12 @@ def main(argv: list[str] | None = None) -> dict:
     if fused:
         out["update_every"] = {str(k): v for k, v in fused.items()}
         print_cleanrl(res, fused, out["kernels"])
-    if "ch3" in sections:
-        out["ch3"] = ch3_section(dur)
-        print_ch3(out["ch3"])
     if "tasks" in sections:
         out["tasks"] = tasks_section(dur)
         print_tasks(out["tasks"])
+    if "ch3" in sections:
+        out["ch3"] = ch3_section(dur)
+        print_ch3(out["ch3"])
 
     out["runtime_s"] = time.perf_counter() - t_start
     out["load_avg_1m_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
