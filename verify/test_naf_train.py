@@ -86,3 +86,20 @@ def test_experiment_grids_match_the_thesis():
     assert len(sweep.methods) == 18 + 9  # NAF at all 18 points, DDPG at the 9 without batch norm
     naf_p = [c for c in EXPERIMENTS["fig_3_3"].cells("local") if c.method == "naf_p"]
     assert naf_p and all(c.overrides_dict["loop.total_steps"] == 70_000 for c in naf_p)  # past the 50,000 switch
+
+
+def test_stability_table_final_and_worst_late(tmp_path):
+    from papers.naf_icml16.experiments import EXPERIMENTS
+    from papers.naf_icml16.stability import table
+    from verify.test_report import rows_from, write_run
+
+    exp = EXPERIMENTS["table_3_2"]
+    curves = {0: [-2.0, -1.0, -0.5, -0.9, -0.6, -0.7, -0.4], 1: [-2.0, -1.5, -1.0, -0.8, -3.0, -0.9, -0.6]}
+    for seed, ret in curves.items():
+        write_run(tmp_path, exp, "peg", "naf", seed, rows_from(ret))
+    write_run(tmp_path, exp, "peg", "ddpg", 0, rows_from([-1.0, -2.0]), state="running")  # not done: left out
+    out = table("table_3_2", "local", str(tmp_path))
+    row = [line for line in out.splitlines() if line.startswith("| peg | naf |")]
+    # final: mean(-0.4, -0.6) = -0.5, sample std 0.141; worst of the last 5: mean(-0.9, -3.0) = -1.95
+    assert row == ["| peg | naf | 2 | -0.5 ± 0.141 [-0.6, -0.4] | -1.95 ± 1.48 [-3, -0.9] |"], out
+    assert "ddpg" not in out
