@@ -9,6 +9,15 @@ Critic loss (thesis Eq. 2.28-2.29 with a deterministic policy, Sec. 2.3.2):
 followed by Polyak updates of both target networks. Only a real terminal state stops the
 bootstrap: a time-limit truncation still bootstraps from s_{t+1}.
 
+Optional batch normalization (``batch_norm``, off by default), placed as in the DDPG paper's
+low-dimensional runs (supp. 7): on the state input and every hidden activation of mu (the input of
+every layer), and on the state input and the hidden activations of Q up to where the action joins
+(the inputs of layers ``0 .. critic_action_layer``, normalized before the action is concatenated).
+Modes: the critic loss's Q(s, a) and the actor loss's mu(s) use batch statistics (train mode) and
+update their network's running statistics; Q in the actor loss, the targets mu'(s') and
+Q'(s', mu'(s')), acting and evaluation use running statistics (eval mode); the target networks'
+statistics are Polyak-averaged with their weights.
+
 Defaults are the DDPG paper's (supplementary 7); per-chapter presets in :data:`PRESETS` carry
 what each chapter of the thesis changed, cited beside each value.
 """
@@ -23,7 +32,7 @@ import jax.numpy as jnp
 import optax
 
 from common.config import hp, replace, validate
-from common.nets import mlp_apply, mlp_flops, mlp_init, soft_update
+from common.nets import bn_init, mlp_bn_apply, mlp_flops, mlp_init, soft_update
 from common.noise import KINDS, NoiseState, noise_init, noise_reset, noise_step
 from common.replay import replay_sample
 
@@ -51,6 +60,11 @@ class DDPGConfig:
     noise: str = hp("ou", choices=KINDS)  # supp. 7: Ornstein-Uhlenbeck exploration
     noise_sigma: float = hp(0.2, lo=0.0)  # supp. 7: OU sigma 0.2 (in units of the [-1, 1] action range)
     noise_theta: float = hp(0.15, lo=0.0, hi=1.0, lo_open=True)  # supp. 7: OU theta 0.15
+    # supp. 7, low-dimensional runs: "batch normalization on the state input and all layers of the mu network and all
+    # layers of the Q network prior to the action input" (placement: module docstring). Off by default (ours: no chapter
+    # pins it on, chapter 3 sweeps it on/off, 3.3.1), so preset ddpg_paper runs without it.
+    batch_norm: bool = hp(False)
+    bn_decay: float = hp(0.99, lo=0.0, hi=1.0, lo_open=True)  # ours: running-statistics decay per update (paper silent; NAFConfig's)
 
     def __post_init__(self):
         validate(self)
@@ -96,10 +110,17 @@ def ddpg_config(preset: str = "ddpg_paper", **overrides) -> DDPGConfig:
 
 
 class DDPGState(NamedTuple):
+    # Networks: mlp_init layers [{"w", "b"}]; with batch_norm, a layer whose input is normalized also
+    # holds that batch norm's {"scale", "offset"} under "bn", so without it the tree is the plain MLP's.
     actor: list
     critic: list
     actor_target: list
     critic_target: list
+    # Running batch-norm statistics [{"mean", "var"}], one per normalized layer input ([] without batch norm).
+    actor_stats: list
+    critic_stats: list
+    actor_target_stats: list
+    critic_target_stats: list
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     noise: NoiseState
@@ -136,24 +157,48 @@ class DDPG:
             critic = optax.chain(optax.add_decayed_weights(c.critic_weight_decay, mask=_decay_mask), critic)
         return optax.adam(c.actor_lr), critic
 
+    def _bn_dims(self) -> tuple[list[int], list[int]]:
+        """Sizes of the normalized inputs: every layer of mu; Q's layers up to the action's (state part)."""
+        c = self.cfg
+        if not c.batch_norm:
+            return [], []
+        return [self.obs_dim, *c.actor_hidden], [self.obs_dim, *c.critic_hidden][:c.critic_action_layer + 1]
+
     def init(self, key: jax.Array) -> DDPGState:
         c = self.cfg
         ka, kc, kn = jax.random.split(key, 3)
         actor = mlp_init(ka, self.obs_dim, c.actor_hidden, self.act_dim, final_init=c.final_init)
         critic = mlp_init(kc, self.obs_dim, c.critic_hidden, 1, final_init=c.final_init, extra_dim=self.act_dim,
                           extra_at=c.critic_action_layer)
+        (abn, astats), (cbn, cstats) = (bn_init(d) for d in self._bn_dims())
+        actor = [{**layer, "bn": abn[i]} if i < len(abn) else layer for i, layer in enumerate(actor)]
+        critic = [{**layer, "bn": cbn[i]} if i < len(cbn) else layer for i, layer in enumerate(critic)]
         aopt, copt = self._opts()
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (targets must not alias: buffers are donated)
-        return DDPGState(actor, critic, copy(actor), copy(critic), aopt.init(actor), copt.init(critic),
-                         noise_init(kn, self.act_dim), jnp.zeros((), jnp.int32))
+        return DDPGState(actor, critic, copy(actor), copy(critic), astats, cstats, copy(astats), copy(cstats),
+                         aopt.init(actor), copt.init(critic), noise_init(kn, self.act_dim), jnp.zeros((), jnp.int32))
 
     # ------------------------------------------------------------------ networks
-    def policy(self, actor, obs):
-        """mu(s) in [-1, 1]^act_dim (tanh output, supp. 7)."""
-        return mlp_apply(actor, obs, activation=ACTIVATIONS[self.cfg.actor_activation], out_activation=jnp.tanh)
+    def policy_bn(self, actor, stats, obs, train: bool):
+        """``(mu(s), new running stats)``, mu in [-1, 1]^act_dim (tanh output, supp. 7); ``train``: batch statistics."""
+        bn = [layer["bn"] for layer in actor if "bn" in layer]
+        return mlp_bn_apply(actor, obs, bn, stats, train=train, decay=self.cfg.bn_decay,
+                            activation=ACTIVATIONS[self.cfg.actor_activation], out_activation=jnp.tanh)
 
-    def q(self, critic, obs, action):
-        return mlp_apply(critic, obs, extra=action, extra_at=self.cfg.critic_action_layer)[..., 0]
+    def q_bn(self, critic, stats, obs, action, train: bool):
+        """``(Q(s, a), new running stats)``; ``train``: batch statistics."""
+        bn = [layer["bn"] for layer in critic if "bn" in layer]
+        q, new = mlp_bn_apply(critic, obs, bn, stats, train=train, decay=self.cfg.bn_decay, extra=action,
+                              extra_at=self.cfg.critic_action_layer)
+        return q[..., 0], new
+
+    def policy(self, actor, obs, stats=()):
+        """mu(s) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
+        return self.policy_bn(actor, stats, obs, train=False)[0]
+
+    def q(self, critic, obs, action, stats=()):
+        """Q(s, a) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
+        return self.q_bn(critic, stats, obs, action, train=False)[0]
 
     # ------------------------------------------------------------------ acting
     def episode_start(self, state: DDPGState) -> DDPGState:
@@ -161,7 +206,7 @@ class DDPG:
 
     def act(self, state: DDPGState, obs: jax.Array, explore: bool) -> tuple[DDPGState, jax.Array]:
         """mu(s) plus exploration noise (clipped to the action box) if ``explore``."""
-        a = self.policy(state.actor, obs)
+        a = self.policy(state.actor, obs, state.actor_stats)  # eval mode: works on one observation
         if not explore:
             return state, a
         noise, eps = noise_step(state.noise, self.cfg.noise, self.cfg.noise_sigma, self.cfg.noise_theta)
@@ -171,48 +216,68 @@ class DDPG:
     def sample(self, replay, key):
         return replay_sample(replay, key, self.cfg.batch_size)
 
-    def critic_loss(self, critic, actor_target, critic_target, batch):
-        """Eq. 2.28-2.29 with mu' the target policy; terminal mask on real terminations only."""
-        c = self.cfg
-        next_a = self.policy(actor_target, batch["next_obs"])
-        q_next = self.q(critic_target, batch["next_obs"], next_a)
-        y = c.reward_scale * batch["reward"] + c.gamma * (1.0 - batch["terminated"]) * q_next
-        q = self.q(critic, batch["obs"], batch["action"])
-        return jnp.mean((q - jax.lax.stop_gradient(y)) ** 2), q
+    def critic_loss(self, critic, actor_target, critic_target, batch, critic_stats=(), actor_target_stats=(),
+                    critic_target_stats=()):
+        """Eq. 2.28-2.29 with mu' the target policy; terminal mask on real terminations only.
 
-    def actor_loss(self, actor, critic, batch):
-        """Eq. 2.30 for a deterministic policy: -mean Q(s, mu(s))."""
-        return -jnp.mean(self.q(critic, batch["obs"], self.policy(actor, batch["obs"])))
+        Returns ``(loss, (Q(s, a), the critic's new running stats))``. With batch norm, Q(s, a) uses
+        batch statistics (train mode), the targets mu'(s') and Q'(s', .) their running ones.
+        """
+        c = self.cfg
+        next_a = self.policy(actor_target, batch["next_obs"], actor_target_stats)
+        q_next = self.q(critic_target, batch["next_obs"], next_a, critic_target_stats)
+        y = c.reward_scale * batch["reward"] + c.gamma * (1.0 - batch["terminated"]) * q_next
+        q, critic_stats = self.q_bn(critic, critic_stats, batch["obs"], batch["action"], train=True)
+        return jnp.mean((q - jax.lax.stop_gradient(y)) ** 2), (q, critic_stats)
+
+    def actor_loss(self, actor, critic, batch, actor_stats=(), critic_stats=()):
+        """Eq. 2.30 for a deterministic policy: -mean Q(s, mu(s)); returns ``(loss, the actor's new running stats)``.
+
+        With batch norm mu(s) uses batch statistics (train mode) and Q its running ones (eval mode,
+        so the critic's statistics move only in the critic loss), as rllab's DDPG (the base of the
+        author's rllab++) evaluates ``qf.get_qval_sym(obs, policy.get_action_sym(obs), deterministic=True)``.
+        Q's normalized layers see the state only, so either mode leaves dQ/da per-sample.
+        """
+        a, actor_stats = self.policy_bn(actor, actor_stats, batch["obs"], train=True)
+        return -jnp.mean(self.q(critic, batch["obs"], a, critic_stats)), actor_stats
 
     def update(self, state: DDPGState, batch: dict) -> tuple[DDPGState, dict]:
         """One critic step, then (every ``policy_delay`` steps) one actor step and target updates."""
         c = self.cfg
         aopt, copt = self._opts()
-        (closs, q), cg = jax.value_and_grad(self.critic_loss, has_aux=True)(
-            state.critic, state.actor_target, state.critic_target, batch)
+        (closs, (q, critic_stats)), cg = jax.value_and_grad(self.critic_loss, has_aux=True)(
+            state.critic, state.actor_target, state.critic_target, batch, state.critic_stats,
+            state.actor_target_stats, state.critic_target_stats)
         cupd, copt_state = copt.update(cg, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, cupd)
 
         def actor_step(_):
-            aloss, ag = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch)
+            (aloss, actor_stats), ag = jax.value_and_grad(self.actor_loss, has_aux=True)(
+                state.actor, critic, batch, state.actor_stats, critic_stats)
             aupd, aopt_state = aopt.update(ag, state.actor_opt, state.actor)
             actor = optax.apply_updates(state.actor, aupd)
-            return (actor, aopt_state, soft_update(state.actor_target, actor, c.tau),
-                    soft_update(state.critic_target, critic, c.tau), aloss)
+            return (actor, aopt_state, actor_stats, soft_update(state.actor_target, actor, c.tau),
+                    soft_update(state.critic_target, critic, c.tau),
+                    soft_update(state.actor_target_stats, actor_stats, c.tau),
+                    soft_update(state.critic_target_stats, critic_stats, c.tau), aloss)
 
         def skip(_):
-            return state.actor, state.actor_opt, state.actor_target, state.critic_target, jnp.float32(jnp.nan)
+            return (state.actor, state.actor_opt, state.actor_stats, state.actor_target, state.critic_target,
+                    state.actor_target_stats, state.critic_target_stats, jnp.float32(jnp.nan))
 
         if c.policy_delay == 1:
-            actor, aopt_state, at, ct, aloss = actor_step(None)
+            actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = actor_step(None)
         else:
-            actor, aopt_state, at, ct, aloss = jax.lax.cond(state.step % c.policy_delay == 0, actor_step, skip, None)
-        new = DDPGState(actor, critic, at, ct, aopt_state, copt_state, state.noise, state.step + 1)
+            actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = jax.lax.cond(
+                state.step % c.policy_delay == 0, actor_step, skip, None)
+        new = DDPGState(actor, critic, at, ct, actor_stats, critic_stats, ats, cts, aopt_state, copt_state,
+                        state.noise, state.step + 1)
         return new, {"critic_loss": closs, "actor_loss": aloss, "q_mean": jnp.mean(q)}
 
     def update_flops(self) -> int:
         """Matmul FLOPs of one :meth:`update`, in units of forward passes F: a trained net's forward +
         backward is 3F (activation and weight gradients), an input-gradient-only backward is 1F.
+        Batch norm adds no matmuls (its elementwise work is not counted).
         `make bench` prints the ratio of XLA's own count of the compiled update to this."""
         c, B = self.cfg, self.cfg.batch_size
         actor = mlp_flops(self.obs_dim, c.actor_hidden, self.act_dim, B)

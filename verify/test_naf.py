@@ -454,9 +454,9 @@ def test_config_errors_and_sweep():
         hparams.naf_config("nope")
     assert "naf" in str(e.value) and "naf_p" in str(e.value)
     assert hparams.naf_config("naf_p", lr=1e-4).precision_noise and hparams.naf_config("naf_p", lr=1e-4).lr == 1e-4
-    with pytest.raises(ConfigError, match="batch norm"):
-        hparams.ddpg_overrides(True, 1e-3, 0.3)
-    assert hparams.ddpg_overrides(False, 1e-3, 0.3) == {"critic_lr": 1e-3, "actor_lr": pytest.approx(1e-4), "noise_sigma": 0.3}
+    assert hparams.ddpg_overrides(False, 1e-3, 0.3) == {"batch_norm": False, "critic_lr": 1e-3, "actor_lr": pytest.approx(1e-4),
+                                                        "noise_sigma": 0.3}
+    assert hparams.ddpg_overrides(True, 1e-2, 1.0)["batch_norm"] is True
     pts = hparams.sweep_points()
     assert len(pts) == 18 and len(set(pts)) == 18
     assert hparams.default_point() in pts

@@ -83,7 +83,9 @@ def test_experiment_grids_match_the_thesis():
     assert all(c.overrides_dict["loop.total_steps"] == 3000 * tasks.spec(c.task).horizon for c in paper)
     assert loop_overrides("paper", "cheetah")["loop.eval_every"] == 10 * tasks.spec("cheetah").horizon
     sweep = EXPERIMENTS["sweep_3_3_1"].grids["local"]
-    assert len(sweep.methods) == 18 + 9  # NAF at all 18 points, DDPG at the 9 without batch norm
+    assert len(sweep.methods) == 18 + 18  # NAF and DDPG at all 18 points (batch norm on and off)
+    ddpg_bn = [c for c in EXPERIMENTS["sweep_3_3_1"].cells("local") if c.method.startswith("ddpg-bn1")]
+    assert len(ddpg_bn) == 9 and all(c.overrides_dict["agent.batch_norm"] is True for c in ddpg_bn)
     naf_p = [c for c in EXPERIMENTS["fig_3_3"].cells("local") if c.method == "naf_p"]
     assert naf_p and all(c.overrides_dict["loop.total_steps"] == 70_000 for c in naf_p)  # past the 50,000 switch
 

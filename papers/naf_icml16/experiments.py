@@ -138,14 +138,13 @@ def _point_name(algo: str, bn: bool, lr: float, noise: float) -> str:
 
 
 def _sweep_methods() -> dict[str, dict]:
-    """Method name -> overrides for every point of the 3.3.1 sweep (DDPG only without batch norm)."""
+    """Method name -> overrides for every point of the 3.3.1 sweep, for NAF and for DDPG."""
     out = {}
     for bn, lr, noise in hparams.sweep_points():
         out[_point_name("naf", bn, lr, noise)] = {"algo": "naf", **{f"agent.{k}": v for k, v in
                                                                     hparams.naf_overrides(bn, lr, noise).items()}}
-        if not bn:
-            out[_point_name("ddpg", bn, lr, noise)] = {"algo": "ddpg", **{f"agent.{k}": v for k, v in
-                                                                          hparams.ddpg_overrides(bn, lr, noise).items()}}
+        out[_point_name("ddpg", bn, lr, noise)] = {"algo": "ddpg", **{f"agent.{k}": v for k, v in
+                                                                      hparams.ddpg_overrides(bn, lr, noise).items()}}
     return out
 
 

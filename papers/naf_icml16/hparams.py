@@ -11,8 +11,8 @@ gamma, tau, replay size, OU theta) are the DDPG paper's (Lillicrap et al. 2016, 
 REFERENCE.md lists them; the chapter README tabulates every choice.
 
 DDPG, the comparison method, is :class:`common.ddpg.DDPGConfig` with preset ``ch3`` (2x200 ReLU,
-I = 5; the rest the DDPG paper's), and at a sweep point its Adam rates and noise scale are set
-by :func:`ddpg_overrides`.
+I = 5; the rest the DDPG paper's), and at a sweep point its batch norm, Adam rates and noise scale
+are set by :func:`ddpg_overrides`.
 """
 
 from __future__ import annotations
@@ -84,13 +84,11 @@ def naf_overrides(batch_norm: bool, lr: float, noise: float) -> dict:
 def ddpg_overrides(batch_norm: bool, lr: float, noise: float) -> dict:
     """DDPGConfig fields of one sweep point (on top of preset ``ch3``).
 
-    Batch norm is not implemented in the shared DDPG learner: the sweep's batch-norm-on DDPG points
-    are not run (chapter README), and asking for one is an error.
+    Batch norm is the shared learner's, placed as in the DDPG paper (supp. 7: the state input and
+    every layer of mu, Q's layers before the action input; chapter README); the base lr is the
+    critic's, the actor's is ``DDPG_ACTOR_LR_RATIO`` times it; the noise scale is OU sigma.
     """
-    if batch_norm:
-        raise ConfigError("DDPG with batch normalization is not implemented (common/ddpg.py); "
-                          "the 3.3.1 sweep runs DDPG only at batch_norm = False")
-    return {"critic_lr": lr, "actor_lr": lr * DDPG_ACTOR_LR_RATIO, "noise_sigma": noise}
+    return {"batch_norm": batch_norm, "critic_lr": lr, "actor_lr": lr * DDPG_ACTOR_LR_RATIO, "noise_sigma": noise}
 
 
 def default_point() -> tuple[bool, float, float]:

@@ -38,12 +38,10 @@ import numpy as np
 import optax
 from jax.scipy.linalg import solve_triangular
 
-from common.nets import mlp_flops, mlp_init, soft_update
+from common.nets import bn_init, mlp_bn_apply, mlp_flops, mlp_init, soft_update
 from common.noise import NoiseState, noise_init, noise_reset, noise_step
 from common.replay import replay_sample
 from papers.naf_icml16.hparams import NAFConfig
-
-BN_EPS = 1e-5  # variance floor of batch normalization (the usual value; not a swept hyperparameter)
 
 
 class NAFState(NamedTuple):
@@ -74,31 +72,9 @@ def advantage(l_mat: jax.Array, mu: jax.Array, action: jax.Array) -> jax.Array:
     return -0.5 * jnp.sum(u * u, axis=-1)
 
 
-def _batch_norm(bn, stats, h, train: bool, decay: float):
-    """Batch normalization of ``h`` (batch statistics if ``train``, running ones otherwise)."""
-    if train:
-        axes = tuple(range(h.ndim - 1))
-        mean, var = jnp.mean(h, axis=axes), jnp.var(h, axis=axes)
-        new = {"mean": decay * stats["mean"] + (1 - decay) * jax.lax.stop_gradient(mean),
-               "var": decay * stats["var"] + (1 - decay) * jax.lax.stop_gradient(var)}
-    else:
-        mean, var, new = stats["mean"], stats["var"], stats
-    shape = (1,) * (h.ndim - 1) + (-1,)
-    h = (h - mean.reshape(shape)) * jax.lax.rsqrt(var.reshape(shape) + BN_EPS)
-    return h * bn["scale"].reshape(shape) + bn["offset"].reshape(shape), new
-
-
 def _net_apply(net, stats, x, train: bool, decay: float):
-    """An MLP (ReLU hidden, linear output) with optional batch norm before every layer."""
-    h, new_stats = x, []
-    for i, layer in enumerate(net["layers"]):
-        if net["bn"]:
-            h, st = _batch_norm(net["bn"][i], stats[i], h, train, decay)
-            new_stats.append(st)
-        h = h @ layer["w"] + layer["b"].reshape((1,) * (h.ndim - 1) + (-1,))
-        if i < len(net["layers"]) - 1:
-            h = jax.nn.relu(h)
-    return h, new_stats
+    """One of NAF's MLPs (ReLU hidden, linear output), with batch norm before every layer if ``net["bn"]``."""
+    return mlp_bn_apply(net["layers"], x, net["bn"], stats, train=train, decay=decay)
 
 
 @dataclass(frozen=True)
@@ -135,10 +111,8 @@ class NAF:
         params, stats = {}, {}
         for k, (name, out) in zip(jax.random.split(knet, len(self._heads())), self._heads().items(), strict=True):
             layers = mlp_init(k, self.obs_dim, c.hidden, out, final_init=c.final_init)
-            ins = [layer["w"].shape[0] for layer in layers] if c.batch_norm else []
-            params[name] = {"layers": layers,
-                            "bn": [{"scale": jnp.ones((d,)), "offset": jnp.zeros((d,))} for d in ins]}
-            stats[name] = [{"mean": jnp.zeros((d,)), "var": jnp.ones((d,))} for d in ins]
+            bn, stats[name] = bn_init([layer["w"].shape[0] for layer in layers] if c.batch_norm else [])
+            params[name] = {"layers": layers, "bn": bn}
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (no aliasing: the loop donates buffers)
         return NAFState(params, copy(params), stats, copy(stats), self._opt().init(params),
                         noise_init(kn, self.act_dim), jnp.ones((), jnp.float32), jnp.zeros((), jnp.int32),
