@@ -770,14 +770,21 @@ def _run_ray(jobs: Sequence[CellJob], max_in_flight: int, address: str | None,
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     started_here = not ray.is_initialized()
     if started_here:
-        try:
-            if address:
-                ray.init(address=address)
-            else:
-                ray.init(num_cpus=max(1, min(max_in_flight, os.cpu_count() or 1)), include_dashboard=False)
-        except Exception as e:  # connection errors come in many types
-            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
-            raise SweepError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
+        # A local instance gets a second try: Ray waits a fixed 30 s for its raylet, which a loaded
+        # machine can miss ("The current node timed out during startup"); a cluster address does not.
+        for attempt in range(1 if address else 2):
+            try:
+                if address:
+                    ray.init(address=address)
+                else:
+                    ray.init(num_cpus=max(1, min(max_in_flight, os.cpu_count() or 1)), include_dashboard=False)
+                break
+            except Exception as e:  # connection errors come in many types
+                ray.shutdown()
+                if address or attempt == 1:
+                    where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+                    raise SweepError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
+                progress.log(f"local Ray instance did not start ({type(e).__name__}: {e}); trying once more")
     try:
         remote = ray.remote(num_cpus=1, max_retries=1)(_ray_entry)
         outcomes: list[CellOutcome] = []
