@@ -50,7 +50,7 @@ def _init(agent, seed=0):
     copy = lambda t: tmap(lambda x: _f32(np.asarray(x)), t)
     noise = noise_init(jax.random.PRNGKey(seed), agent.act_dim)
     return NAFState(params, copy(params), stats, copy(stats), agent._opt().init(params), noise,
-                    jnp.ones((), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                    jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
 @pytest.mark.parametrize("variant", [{}, {"shared_torso": True, "batch_norm": True}], ids=["separate", "shared_bn"])
@@ -364,7 +364,7 @@ def test_naf_p_act_noise(start):
     np.testing.assert_allclose(Pinv, np.linalg.inv([[9.0, 6.0], [6.0, 6.25]]), rtol=1e-5)
     st2, acts = _run_act(agent, st, obs, burn + N)
     assert int(st2.acts) == burn + N
-    assert float(st2.precision_scale) == pytest.approx(np.trace(Pinv) / 2, rel=1e-4)  # m = tr(P^-1) / n
+    assert float(np.exp(st2.log_precision_scale)) == pytest.approx(np.trace(Pinv) / 2, rel=1e-4)  # m = tr(P^-1) / n
     noise = np.asarray(acts[burn:], np.float64) - np.asarray(mu, np.float64)
     assert np.max(np.abs(np.asarray(acts))) < 0.95  # nothing clipped
     cov = np.cov(noise.T)
@@ -378,6 +378,27 @@ def test_naf_p_act_noise(start):
     # theta = 1: consecutive noise values are independent innovations
     lag1 = np.mean(noise[1:] * noise[:-1], 0) / np.diag(cov)
     assert np.all(np.abs(lag1) < 5 / np.sqrt(N))
+
+
+def test_naf_p_scale_stays_finite_for_a_nearly_flat_advantage():
+    """L = diag(e^-45, 1): tr(P^-1) / n = (e^90 + 1) / 2 ~ 6e38 exceeds float32's range (the first,
+    linear-domain form of the adaptive scale overflowed to inf on canada2d at ~40,000 steps). In logs
+    the scale is exact and the noise finite, all of it along the flat direction."""
+    sigma = 0.1
+    agent = _agent(obs_dim=4, act_dim=2, precision_noise=True, precision_start=0, noise_theta=1.0, noise_sigma=sigma,
+                   precision_rate=0.5)
+    st = _init(agent)
+    st = st._replace(params=_fixed_l_params(st.params, [-45.0, 0.0, 0.0]))
+    obs = _f32(np.random.default_rng(2).standard_normal(4))
+    st2, acts = _run_act(agent, st, obs, 200)
+    log_target = np.log((np.exp(90.0) + 1.0) / 2.0)
+    assert float(st2.log_precision_scale) == pytest.approx(log_target, rel=1e-5)
+    assert np.all(np.isfinite(np.asarray(acts)))
+    _, mu = jax.jit(agent.act, static_argnums=2)(st, obs, False)
+    noise = np.asarray(acts, np.float64) - np.asarray(mu, np.float64)
+    # c P^-1 = sigma^2 P^-1 / m = diag(2 sigma^2, ~0): first component's variance 2 sigma^2 (clipping aside), second ~0
+    assert np.max(np.abs(noise[:, 1])) < 1e-12
+    assert np.std(noise[:, 0]) > sigma
 
 
 # ---------------------------------------------------------------------------------------- 5. target

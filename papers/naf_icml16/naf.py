@@ -51,7 +51,7 @@ class NAFState(NamedTuple):
     target_stats: dict
     opt: optax.OptState
     noise: NoiseState
-    precision_scale: jax.Array  # NAF-P: running mean of tr(P(s)^-1) / n over visited states (float32)
+    log_precision_scale: jax.Array  # NAF-P: log of m, the running mean of tr(P(s)^-1) / n over visited states
     acts: jax.Array    # exploring env steps taken (int32): NAF-P switches on at precision_start
     step: jax.Array    # gradient steps taken (int32)
 
@@ -115,7 +115,7 @@ class NAF:
             params[name] = {"layers": layers, "bn": bn}
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (no aliasing: the loop donates buffers)
         return NAFState(params, copy(params), stats, copy(stats), self._opt().init(params),
-                        noise_init(kn, self.act_dim), jnp.ones((), jnp.float32), jnp.zeros((), jnp.int32),
+                        noise_init(kn, self.act_dim), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32),
                         jnp.zeros((), jnp.int32))
 
     def _opt(self):
@@ -166,23 +166,31 @@ class NAF:
         the plain OU noise however P's scale drifts -- the "adaptive-scaling trick" the thesis
         names without describing. Before ``precision_start`` exploring steps the innovations are
         standard normal (plain OU), while ``m`` is already tracked.
+
+        ``m`` is kept as ``log m``: where the advantage is nearly flat along some action direction,
+        Adam drives L's diagonal down without bound (on canada2d tr(P^-1)/n passed 1e34 within
+        40,000 steps, and its float32 square sum overflowed to inf). In logs, with L^-1 rescaled
+        by its largest entry, every quantity stays finite while L^-1 itself is (log-diagonal of L
+        above about -88); past that the loop's guard stops the run as diverged.
         """
         c = self.cfg
         _, mu, l_mat, _ = self.outputs(state.params, state.stats, obs)
         if not explore:
             return state, mu
-        innovation, scale = None, state.precision_scale
+        innovation, log_m = None, state.log_precision_scale
         if c.precision_noise:
             key, sub = jax.random.split(state.noise.key)
             z = jax.random.normal(sub, (self.act_dim,), jnp.float32)
             eye = jnp.eye(self.act_dim, dtype=jnp.float32)
             l_inv = solve_triangular(l_mat, eye, lower=True)  # L^-1; tr(P^-1) = ||L^-1||_F^2
-            scale = (1 - c.precision_rate) * scale + c.precision_rate * jnp.sum(l_inv * l_inv) / self.act_dim
-            eps_p = solve_triangular(l_mat, z, lower=True, trans="T") / jnp.sqrt(scale)  # ~ N(0, P^-1 / m)
+            peak = jnp.max(jnp.abs(l_inv))
+            log_tr = 2.0 * jnp.log(peak) + jnp.log(jnp.sum((l_inv / peak) ** 2) / self.act_dim)  # log(tr(P^-1) / n)
+            log_m = jnp.logaddexp(jnp.log1p(-c.precision_rate) + log_m, jnp.log(c.precision_rate) + log_tr)
+            eps_p = solve_triangular(l_mat, z, lower=True, trans="T") * jnp.exp(-0.5 * log_m)  # ~ N(0, P^-1 / m)
             innovation = jnp.where(state.acts >= c.precision_start, eps_p, z)
             state = state._replace(noise=state.noise._replace(key=key))
         noise, eps = noise_step(state.noise, c.noise, c.noise_sigma, c.noise_theta, innovation)
-        return (state._replace(noise=noise, precision_scale=scale, acts=state.acts + 1),
+        return (state._replace(noise=noise, log_precision_scale=log_m, acts=state.acts + 1),
                 jnp.clip(mu + eps, -1.0, 1.0))
 
     # ------------------------------------------------------------------ learning
