@@ -147,6 +147,9 @@ class DDPG:
     def updates_per_step(self) -> int:
         return self.cfg.updates_per_step
 
+    # Outputs of the critic network: 1 (Q); TDM's f(s, a, g, tau) has one per goal component.
+    critic_out_dim = 1
+
     # Computed on every update (actor_loss is NaN on the steps policy_delay skips): the loop's NaN guard.
     health_metrics = ("critic_loss", "q_mean")
 
@@ -168,8 +171,8 @@ class DDPG:
         c = self.cfg
         ka, kc, kn = jax.random.split(key, 3)
         actor = mlp_init(ka, self.obs_dim, c.actor_hidden, self.act_dim, final_init=c.final_init)
-        critic = mlp_init(kc, self.obs_dim, c.critic_hidden, 1, final_init=c.final_init, extra_dim=self.act_dim,
-                          extra_at=c.critic_action_layer)
+        critic = mlp_init(kc, self.obs_dim, c.critic_hidden, self.critic_out_dim, final_init=c.final_init,
+                          extra_dim=self.act_dim, extra_at=c.critic_action_layer)
         (abn, astats), (cbn, cstats) = (bn_init(d) for d in self._bn_dims())
         actor = [{**layer, "bn": abn[i]} if i < len(abn) else layer for i, layer in enumerate(actor)]
         critic = [{**layer, "bn": cbn[i]} if i < len(cbn) else layer for i, layer in enumerate(critic)]

@@ -1,17 +1,150 @@
-"""Chapter 5 (Temporal Difference Models) entry point: ``python papers/tdm_iclr18/train.py [options]``.
+"""Chapter 5 (Temporal Difference Models) entry point: one (task, method, seed) run, or a named grid.
 
-Today it runs the dense-reward DDPG baseline of Fig. 5.2 (thesis 5.5, B.1.3: 2x300 ReLU, batch 128,
-polyak 0.999; the goal concatenated to the observation) on the chapter-5 tasks (reacher7dof,
-pusher2d, cheetah_vel, ant_pos, ant_posvel) and reports the final distance to the goal. TDM itself,
-HER, DDPG-sparse and the model-based baseline land with tracker issue 7.
+With no arguments it is the repository's main job (``make demo``): TDM on the 7-DoF reacher,
+seed 0, the ``local`` budget (10,000 env steps, I = 5, 1,000 Eq. 5.8 candidates), with progress
+lines, into ``runs/tdm_iclr18/single/reacher7dof/tdm/seed0`` (config, metrics.csv, checkpoints,
+curve.png: final distance to the goal and return against env steps).
 
-    python papers/tdm_iclr18/train.py --task pusher2d --budget local --seed 1
-    python -m common.sweep fig_5_2_ddpg --budget local --workers 2     # the whole grid
+    python papers/tdm_iclr18/train.py                                       # the main job
+    python papers/tdm_iclr18/train.py --task pusher2d --method model_based --seed 1
+    python papers/tdm_iclr18/train.py --task reacher7dof --tdm.no-vectorized   # scalar ablation
+    python papers/tdm_iclr18/train.py --budget paper --tdm.max-tau 25 --ddpg.updates-per-step 10
+    python papers/tdm_iclr18/train.py --experiment fig_5_2 --budget local --workers 2
+    python -m common.report fig_5_2 --out papers/tdm_iclr18/results         # tables and plots
+
+Methods: ``tdm`` (Algorithm 4 on DDPG; per-task presets in hparams.TASK_PRESETS), ``ddpg`` (dense
+task reward, preset ch5) and ``model_based`` (B.1.4). ``--tdm.*``, ``--ddpg.*`` (TDM's base
+learner, or the DDPG baseline), ``--mb.*`` and ``--loop.*`` override single fields; ``--resume``
+continues a killed run.
 """
 
-from common.train import main
-from papers.tdm_iclr18.experiments import EXPERIMENTS
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from common import runs, sweep, tasks
+from common.config import ConfigError, replace
+from common.ddpg import DDPGConfig, ddpg_config
+from common.loop import DivergedError, LoopConfig, RunExistsError
+from papers.tdm_iclr18 import hparams
+from papers.tdm_iclr18.experiments import ALGOS, EXPERIMENTS, LOCAL_LOOP, LOCAL_TDM, PAPER_LOOP, SMOKE_LOOP, \
+    SMOKE_MB, SMOKE_TDM, TASKS, run_one, split
+from papers.tdm_iclr18.hparams import TDMConfig
+from papers.tdm_iclr18.mb import MBConfig, mb_config
+
+PROG = "python papers/tdm_iclr18/train.py"
+SINGLE_RUN_EXPERIMENT = "single"
+BUDGETS = {"smoke": {**SMOKE_LOOP, **SMOKE_TDM, **SMOKE_MB}, "local": {**LOCAL_LOOP, **LOCAL_TDM},
+           "paper": PAPER_LOOP}
+
+
+@dataclass(frozen=True)
+class Args:
+    task: str = "reacher7dof"
+    """One of the five chapter-5 tasks: reacher7dof, pusher2d, cheetah_vel, ant_pos, ant_posvel."""
+    method: str = "tdm"
+    """tdm, ddpg or model_based."""
+    seed: int = 0
+    """Seed of the run (network init, exploration, environment)."""
+    budget: str = "local"
+    """smoke, local or paper: the loop (env steps, evaluation schedule) and the budget's TDM settings."""
+    experiment: str = ""
+    """Run a whole named grid through the shared sweep instead (fig_5_2, fig_5_3a, fig_5_3b, fig_b_1)."""
+    workers: int = 2
+    """Parallel runs for --experiment."""
+    runs_root: Path = Path("runs")
+    """Root of the run folders."""
+    resume: bool = False
+    """Continue the run in its folder from its last checkpoint."""
+    tdm: TDMConfig = TDMConfig()
+    ddpg: DDPGConfig = DDPGConfig()
+    mb: MBConfig = MBConfig()
+    loop: LoopConfig = LoopConfig()
+
+
+def _defaults(argv: list[str]) -> Args:
+    """Defaults that depend on --task, --method and --budget (pre-parsed)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    for name in ("method", "task", "budget"):
+        pre.add_argument(f"--{name}", default=getattr(Args, name))
+    known, _ = pre.parse_known_args(argv)
+    if known.method not in ALGOS:
+        raise ConfigError(f"unknown method {known.method!r}; known: {list(ALGOS)}")
+    if known.task not in TASKS:
+        raise ConfigError(f"unknown chapter-5 task {known.task!r}; known: {list(TASKS)}")
+    if known.budget not in BUDGETS:
+        raise ConfigError(f"unknown budget {known.budget!r}; known: {list(BUDGETS)}")
+    _, parts = split(BUDGETS[known.budget])
+    if known.method == "tdm":
+        tdm, ddpg = hparams.tdm_configs(known.task, parts["tdm"], parts["agent"])
+    else:
+        tdm, ddpg = TDMConfig(), ddpg_config(hparams.DDPG_PRESET)
+    return Args(task=known.task, method=known.method, budget=known.budget, tdm=tdm, ddpg=ddpg,
+                mb=mb_config(**parts["mb"]), loop=replace(LoopConfig(), parts["loop"]))
+
+
+def _fields(cfg) -> dict:
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
+        if args.experiment:
+            if args.experiment not in EXPERIMENTS:
+                raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
+            return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
+                               "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
+        run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+        parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb)}
+        row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
+                      {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                      meta={"command": f"{PROG} " + " ".join(argv)})
+    except (ConfigError, ValueError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError,
+            sweep.SweepError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except DivergedError as e:
+        print(f"diverged: {e}", file=sys.stderr)
+        return 3
+    plot_distance(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
+    print(f"final distance to the goal {row.get('eval_final_distance')} (eval return {row.get('eval_return')}) "
+          f"after {row.get('env_steps')} env steps; metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+    return 0
+
+
+def plot_distance(metrics_csv: Path, png: Path, title: str) -> None:
+    """Final distance to the goal (Fig. 5.2's y axis) and eval return against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = runs.read_metrics(metrics_csv)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(m["env_steps"], m["eval_final_distance"], marker="o")
+    a1.set_xlabel("env steps")
+    a1.set_ylabel("final distance to the goal (test episodes)")
+    a2.plot(m["env_steps"], m["eval_return"], label="eval (deterministic)")
+    a2.plot(m["env_steps"], m["train_return"], label="train (with noise)", alpha=0.7)
+    a2.set_xlabel("env steps")
+    a2.set_ylabel("episode return (task reward)")
+    a2.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = png.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(png)
+
 
 if __name__ == "__main__":
-    raise SystemExit(main(experiment=EXPERIMENTS["fig_5_2_ddpg"], prog="python papers/tdm_iclr18/train.py",
-                          description=__doc__))
+    raise SystemExit(main())

@@ -1,0 +1,60 @@
+"""Chapter 5 hyperparameters, each cited: the thesis (5.3, B.1.1-B.1.6) first; where it gives a grid
+but not the chosen point, the authors' code (rlkit v0.1.2, REFERENCE.md "Chapter 5"), marked.
+
+The base learner of TDM and of the DDPG / HER / DDPG-sparse baselines is the shared DDPG with
+preset ``ch5`` (B.1.3: 2x300 ReLU, tanh policy output, batch 128, replay 1e6, polyak 0.999, Adam
+with actor lr 1e-4 and critic lr 1e-3 from {1e-4, 1e-3}, the action at the critic's input, OU
+theta 0.1 sigma 0.1 from rlkit's examples). :class:`TDMConfig` holds what TDM adds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from common.config import hp, replace, validate
+from common.ddpg import DDPGConfig, ddpg_config
+
+DDPG_PRESET = "ch5"
+RELABELS = ("future", "buffer")
+LOSSES = ("mse", "huber")
+EXTRACTIONS = ("auto", "eq_5_8", "eq_5_9")
+
+
+@dataclass(frozen=True)
+class TDMConfig:
+    """What TDM adds to its DDPG base learner (Algorithm 4, B.1)."""
+
+    max_tau: int = hp(15, lo=0)  # B.1.2: tau_max from {15, 25, H-1}; per-task values in TASK_PRESETS
+    reward_scale: float = hp(1.0, lo=0.0, lo_open=True)  # B.1.2: grid {0.01, 1, 100, 10000}; per task in TASK_PRESETS
+    vectorized: bool = hp(True)  # 5.3.1 / B.1.5: each component of f regressed on its own target (False: scalar)
+    relabel: str = hp("future", choices=RELABELS)  # B.1.1: goals = future states of the same trajectory (strategy 1)
+    rollout_goal_fraction: float = hp(0.0, lo=0.0, hi=1.0)  # B.1.1 relabels every sample; rlkit keeps 25% rollout goals
+    loss: str = hp("mse", choices=LOSSES)  # Algorithm 4 line 11: squared error (rlkit: Huber, delta 1)
+    extraction: str = hp("auto", choices=EXTRACTIONS)  # B.1.6: Eq. 5.8 for reacher and pusher, Eq. 5.9 otherwise
+    goal_candidates: int = hp(10_000, lo=1)  # B.1.6: "sample 10,000 different vectors and choose the best value"
+
+    def __post_init__(self):
+        validate(self)
+
+
+# Per-task points. The thesis reports its grids (B.1.2) but not the point chosen per task; these
+# are the authors' example scripts (REFERENCE.md: rlkit reacher_7dof / cheetah / ant_position /
+# ant_position_and_velocity), except the pusher, which has no example there (ours: the reacher's
+# scale and I, tau_max 15 from the B.1.2 grid). "I" is DDPGConfig.updates_per_step.
+TASK_PRESETS: dict[str, dict] = {
+    "reacher7dof": {"max_tau": 10, "reward_scale": 100.0, "I": 25},  # rlkit (max_tau 10 is outside B.1.2's grid)
+    "pusher2d": {"max_tau": 15, "reward_scale": 100.0, "I": 25},  # ours (see above)
+    "cheetah_vel": {"max_tau": 10, "reward_scale": 10.0, "I": 25},  # rlkit
+    "ant_pos": {"max_tau": 49, "reward_scale": 10.0, "I": 5},  # rlkit
+    "ant_posvel": {"max_tau": 32, "reward_scale": 1000.0, "I": 10},  # rlkit
+}
+
+
+def tdm_configs(task: str, tdm: dict | None = None, ddpg: dict | None = None) -> tuple[TDMConfig, DDPGConfig]:
+    """The task's TDM point (TASK_PRESETS) on DDPG preset ch5, with field overrides applied."""
+    if task not in TASK_PRESETS:
+        raise ValueError(f"no TDM preset for task {task!r}; known: {sorted(TASK_PRESETS)}")
+    p = TASK_PRESETS[task]
+    tcfg = replace(TDMConfig(), {"max_tau": p["max_tau"], "reward_scale": p["reward_scale"], **(tdm or {})})
+    dcfg = ddpg_config(DDPG_PRESET, **{"updates_per_step": p["I"], "gamma": 1.0, **(ddpg or {})})
+    return tcfg, dcfg
