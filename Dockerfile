@@ -19,4 +19,4 @@ WORKDIR /repo
 COPY . .
 RUN make PY=python3.11 .venv/.installed
 
-CMD ["python", "-m", "common.train", "--help"]
+CMD ["python", "papers/tdm_iclr18/train.py", "--help"]

@@ -15,9 +15,9 @@ $(STAMP): requirements/base.txt requirements/test.txt pyproject.toml
 	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-## demo: the main job on its embedded default (shared DDPG on Reacher-v5, local budget, seed 0)
+## demo: the main job on its embedded default (TDM on the 7-DoF reacher, local budget, seed 0)
 demo: $(STAMP)
-	$(BIN)/python -m common.train
+	$(BIN)/python papers/tdm_iclr18/train.py
 
 ## verify: the whole test suite (this is what .ci/run runs)
 verify: $(STAMP)

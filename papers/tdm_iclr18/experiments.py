@@ -24,10 +24,12 @@ from common.experiments import run_ddpg
 from common.loop import LoopConfig, run
 from common.sweep import Cell, Experiment, Grid, Metric
 from papers.tdm_iclr18 import goals, hparams
+from papers.tdm_iclr18.her import run_her
+from papers.tdm_iclr18.mb import run_mb
 from papers.tdm_iclr18.tdm import TDM
 
 TASKS = ("reacher7dof", "pusher2d", "cheetah_vel", "ant_pos", "ant_posvel")
-ALGOS = ("tdm", "ddpg", "model_based")
+ALGOS = ("tdm", "ddpg", "model_based", "her", "ddpg_sparse")
 TDM_METRICS = ("critic_loss", "actor_loss", "q_mean")
 
 
@@ -50,7 +52,7 @@ def run_tdm(task: str, seed: int, tdm: Mapping[str, Any], ddpg: Mapping[str, Any
 
 def split(overrides: Mapping[str, Any]) -> tuple[str | None, dict[str, dict]]:
     """``(algo, {"tdm": {...}, "agent": {...}, "mb": {...}, "loop": {...}})`` from flat overrides."""
-    algo, parts = None, {"tdm": {}, "agent": {}, "mb": {}, "loop": {}}
+    algo, parts = None, {"tdm": {}, "agent": {}, "mb": {}, "her": {}, "loop": {}}
     for k, v in overrides.items():
         head, _, field = k.partition(".")
         if k == "algo":
@@ -58,8 +60,8 @@ def split(overrides: Mapping[str, Any]) -> tuple[str | None, dict[str, dict]]:
         elif head in parts and field:
             parts[head][field] = tuple(v) if isinstance(v, list) else v
         else:
-            raise ConfigError(f"override {k!r} must be 'algo', 'tdm.<field>', 'agent.<field>', 'mb.<field>' "
-                              "or 'loop.<field>'")
+            raise ConfigError(f"override {k!r} must be 'algo', 'tdm.<field>', 'agent.<field>', 'mb.<field>', "
+                              "'her.<field>' or 'loop.<field>'")
     return algo, parts
 
 
@@ -73,9 +75,9 @@ def run_one(task: str, seed: int, algo: str, parts: Mapping[str, dict], loop_cfg
     if algo == "ddpg":  # B.1.3: dense task reward, the goal concatenated to the observation
         return run_ddpg(task, seed, hparams.DDPG_PRESET, parts["agent"], loop_cfg, run_dir, resume, record, meta)
     if algo == "model_based":
-        from papers.tdm_iclr18.mb import run_mb
-
         return run_mb(task, seed, parts["mb"], loop_cfg, run_dir, resume, record, meta)
+    if algo in ("her", "ddpg_sparse"):
+        return run_her(task, seed, algo, parts["her"], parts["agent"], loop_cfg, run_dir, resume, record, meta)
     raise ConfigError(f"unknown chapter-5 method {algo!r}; known: {list(ALGOS)}")
 
 

@@ -123,8 +123,21 @@ def task_reward(task: str):
         return pusher
     if task in ("cheetah_vel", "ant_pos", "ant_posvel"):  # B.1.6: weighted L1
         w = jnp.asarray(tasks.spec(task).goal_weights, jnp.float32)
-        return lambda ag, dg: -jnp.sum(w * jnp.abs(ag - dg), axis=-1)
+        return lambda ag, dg: -jnp.sum(w.reshape((1,) * (jnp.ndim(ag) - 1) + (-1,)) * jnp.abs(ag - dg), axis=-1)
     raise ValueError(f"no chapter-5 task reward for {task!r}; known: {tasks.names(5)}")
+
+
+def task_distance(task: str):
+    """``d(achieved_goal, desired_goal)`` of ``task`` in JAX: ``task_distance`` of common/tasks/ch5.py
+    (Fig. 5.2's "distance to the goal": tip-to-target, puck-to-target, else the weighted L1)."""
+    if task == "reacher7dof":
+        return lambda ag, dg: _euclid(ag[..., 14:17], dg[..., 14:17])
+    if task == "pusher2d":
+        return lambda ag, dg: _euclid(ag[..., 2:4], dg[..., 2:4])
+    if task in ("cheetah_vel", "ant_pos", "ant_posvel"):
+        r = task_reward(task)
+        return lambda ag, dg: -r(ag, dg)
+    raise ValueError(f"no chapter-5 task distance for {task!r}; known: {tasks.names(5)}")
 
 
 # ----------------------------------------------------------------------------- rollout goals

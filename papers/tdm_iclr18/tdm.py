@@ -109,7 +109,7 @@ class TDM(DDPG):
             keep = jax.random.uniform(kroll, (B, 1)) < c.rollout_goal_fraction
             g = jnp.where(keep, g_roll, g)
         tau = jax.random.randint(ktau, (B,), 0, c.max_tau + 1)
-        w = jnp.asarray(lay.goal_weights, jnp.float32)
+        w = jnp.asarray(lay.goal_weights, jnp.float32)[None, :]
         return {"obs": lay.join(s, g, tau), "action": d["action"][idx],
                 "next_obs": lay.join(s2, g, jnp.maximum(tau - 1, 0)),
                 "reward": -c.reward_scale * w * jnp.abs(lay.phi(s2) - g),
@@ -157,13 +157,13 @@ class TDM(DDPG):
         # Eq. 5.8 with the tip fixed at the target (B.1.6): sample the free components, act toward
         # each candidate with pi, score r_c of the outcome f predicts, keep the best.
         lo, hi = jnp.asarray(p.lo, jnp.float32), jnp.asarray(p.hi, jnp.float32)
-        free = lo + (hi - lo) * jax.random.uniform(key, (p.n_candidates, lo.shape[0]))
+        free = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (p.n_candidates, lo.shape[0]))
         cand = jnp.concatenate([free, jnp.broadcast_to(g[lo.shape[0]:], (p.n_candidates, lay.goal_dim - lo.shape[0]))],
                                axis=-1)
         xs = lay.join(jnp.broadcast_to(s, (p.n_candidates, s.shape[0])), cand,
                       jnp.full((p.n_candidates,), tau))
         a = self.policy(actor, xs)
-        score = task_reward(lay.task)(self.f(critic, xs, a), g)
+        score = task_reward(lay.task)(self.f(critic, xs, a), jnp.broadcast_to(g, cand.shape))
         best = jnp.argmax(score)
         return cand[best], a[best]
 

@@ -13,9 +13,10 @@ curve.png: final distance to the goal and return against env steps).
     python -m common.report fig_5_2 --out papers/tdm_iclr18/results         # tables and plots
 
 Methods: ``tdm`` (Algorithm 4 on DDPG; per-task presets in hparams.TASK_PRESETS), ``ddpg`` (dense
-task reward, preset ch5) and ``model_based`` (B.1.4). ``--tdm.*``, ``--ddpg.*`` (TDM's base
-learner, or the DDPG baseline), ``--mb.*`` and ``--loop.*`` override single fields; ``--resume``
-continues a killed run.
+task reward, preset ch5), ``model_based`` (B.1.4), ``her`` and ``ddpg_sparse`` (sparse reward,
+B.1.3). ``--tdm.*``, ``--ddpg.*`` (the DDPG base learner of tdm / her / ddpg_sparse, or the DDPG
+baseline), ``--mb.*``, ``--her.*`` and ``--loop.*`` override single fields; ``--resume`` continues
+a killed run.
 """
 
 from __future__ import annotations
@@ -33,8 +34,20 @@ from common.config import ConfigError, replace
 from common.ddpg import DDPGConfig, ddpg_config
 from common.loop import DivergedError, LoopConfig, RunExistsError
 from papers.tdm_iclr18 import hparams
-from papers.tdm_iclr18.experiments import ALGOS, EXPERIMENTS, LOCAL_LOOP, LOCAL_TDM, PAPER_LOOP, SMOKE_LOOP, \
-    SMOKE_MB, SMOKE_TDM, TASKS, run_one, split
+from papers.tdm_iclr18.experiments import (
+    ALGOS,
+    EXPERIMENTS,
+    LOCAL_LOOP,
+    LOCAL_TDM,
+    PAPER_LOOP,
+    SMOKE_LOOP,
+    SMOKE_MB,
+    SMOKE_TDM,
+    TASKS,
+    run_one,
+    split,
+)
+from papers.tdm_iclr18.her import HERConfig, her_configs
 from papers.tdm_iclr18.hparams import TDMConfig
 from papers.tdm_iclr18.mb import MBConfig, mb_config
 
@@ -49,7 +62,7 @@ class Args:
     task: str = "reacher7dof"
     """One of the five chapter-5 tasks: reacher7dof, pusher2d, cheetah_vel, ant_pos, ant_posvel."""
     method: str = "tdm"
-    """tdm, ddpg or model_based."""
+    """tdm, ddpg, model_based, her or ddpg_sparse."""
     seed: int = 0
     """Seed of the run (network init, exploration, environment)."""
     budget: str = "local"
@@ -65,6 +78,7 @@ class Args:
     tdm: TDMConfig = TDMConfig()
     ddpg: DDPGConfig = DDPGConfig()
     mb: MBConfig = MBConfig()
+    her: HERConfig = HERConfig()
     loop: LoopConfig = LoopConfig()
 
 
@@ -83,10 +97,13 @@ def _defaults(argv: list[str]) -> Args:
     _, parts = split(BUDGETS[known.budget])
     if known.method == "tdm":
         tdm, ddpg = hparams.tdm_configs(known.task, parts["tdm"], parts["agent"])
+    elif known.method in ("her", "ddpg_sparse"):
+        tdm, ddpg = TDMConfig(), her_configs(known.method, parts["her"], parts["agent"])[1]
     else:
         tdm, ddpg = TDMConfig(), ddpg_config(hparams.DDPG_PRESET)
+    her = her_configs(known.method, parts["her"])[0] if known.method in ("her", "ddpg_sparse") else HERConfig()
     return Args(task=known.task, method=known.method, budget=known.budget, tdm=tdm, ddpg=ddpg,
-                mb=mb_config(**parts["mb"]), loop=replace(LoopConfig(), parts["loop"]))
+                mb=mb_config(**parts["mb"]), her=her, loop=replace(LoopConfig(), parts["loop"]))
 
 
 def _fields(cfg) -> dict:
@@ -103,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
             return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
                                "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
         run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-        parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb)}
+        parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb),
+                 "her": _fields(args.her)}
         row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
                       {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
                       meta={"command": f"{PROG} " + " ".join(argv)})

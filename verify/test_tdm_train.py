@@ -1,0 +1,122 @@
+"""Chapter 5 through the real loop: a short pinned run per method (TDM, the dense DDPG baseline, the
+model-based baseline), TDM's checkpoint/resume, the command line's errors, and the grids against
+the thesis's settings."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import runs
+from common.config import replace
+from common.loop import LoopConfig
+from papers.tdm_iclr18 import experiments, hparams
+from papers.tdm_iclr18.experiments import run_one, split
+
+REPO = Path(__file__).resolve().parents[1]
+TASK = "reacher7dof"
+SMALL = {"tdm": {"goal_candidates": 64}, "agent": {"updates_per_step": 2, "actor_hidden": (64, 64),
+                                                    "critic_hidden": (64, 64)},
+         "mb": {"norm_rollouts": 2, "n_sequences": 32, "hidden": (64, 64)}, "her": {}, "loop": {}}
+
+
+def _loop(**kw):
+    base = dict(total_steps=600, learning_starts=200, eval_every=200, eval_episodes=2, checkpoint_every=200,
+                progress_every_s=0.0)
+    return replace(LoopConfig(), {**base, **kw})
+
+
+@pytest.fixture(scope="module", params=["tdm", "ddpg", "model_based", "her", "ddpg_sparse"])
+def short_run(request, tmp_path_factory):
+    d = tmp_path_factory.mktemp(request.param) / "run"
+    run_one(TASK, 0, request.param, SMALL, _loop(), d, False, {"budget": "test"})
+    return request.param, d
+
+
+def test_short_run_regression(short_run, num_regression):
+    """Each method's first 600 steps, pinned (seeded: network init, noise, env, minibatches)."""
+    method, d = short_run
+    m = runs.read_metrics(d / "metrics.csv")
+    loss = "model_loss" if method == "model_based" else "critic_loss"
+    num_regression.check({k: m[k] for k in ("env_steps", "episodes", "eval_return", "eval_final_distance", loss)},
+                         basename=f"test_short_run_regression_{method}",
+                         default_tolerance={"rtol": 1e-3, "atol": 1e-4})
+
+
+def test_short_run_records_what_ran(short_run):
+    method, d = short_run
+    cfg = runs.read_json(d / "config.json")
+    assert cfg["method"] == method and cfg["task"] == TASK
+    if method == "tdm":  # the task preset (REFERENCE.md: rlkit reacher max_tau 10, reward scale 100)
+        assert cfg["tdm"]["max_tau"] == hparams.TASK_PRESETS[TASK]["max_tau"]
+        assert cfg["tdm"]["reward_scale"] == hparams.TASK_PRESETS[TASK]["reward_scale"]
+        assert cfg["agent"]["gamma"] == 1.0 and cfg["agent"]["batch_size"] == 128  # Eq. 5.5; B.1.3
+    if method == "model_based":  # run_mb: the normalization rollouts are random-action steps
+        assert cfg["loop"]["random_steps"] == cfg["loop"]["learning_starts"] == 2 * 100
+
+
+def test_tdm_resume_is_bitwise(tmp_path):
+    """A TDM run killed after its first checkpoint and resumed equals an uninterrupted one."""
+    full, part = tmp_path / "full", tmp_path / "part"
+    run_one(TASK, 1, "tdm", SMALL, _loop(total_steps=400), full, False, {})
+    run_one(TASK, 1, "tdm", SMALL, _loop(total_steps=400), part, False, {})
+    # Simulate a kill after the step-200 checkpoint: drop the later one and mark the run running
+    # (the loop truncates metrics.csv to the checkpoint's step when it resumes).
+    ckpts = runs.list_checkpoints(part / "checkpoints")
+    assert [runs.read_json(c)["step"] for c in ckpts] == [200, 400]
+    for f in part.joinpath("checkpoints").glob(ckpts[-1].stem + ".*"):
+        f.unlink()
+    runs.write_status(part, "running")
+    run_one(TASK, 1, "tdm", SMALL, _loop(total_steps=400), part, True, {})
+    a, b = runs.read_metrics(full / "metrics.csv"), runs.read_metrics(part / "metrics.csv")
+    for k in ("eval_return", "eval_final_distance", "critic_loss", "q_mean"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "papers/tdm_iclr18/train.py", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--method", "her2"], "unknown method 'her2'; known: ['tdm', 'ddpg', 'model_based', 'her', 'ddpg_sparse']"),
+    (["--task", "reacher"], "unknown chapter-5 task 'reacher'"),
+    (["--budget", "huge"], "unknown budget 'huge'; known: ['smoke', 'local', 'paper']"),
+    (["--tdm.max-tau", "100"], "max_tau = 100 must be in [0, H - 1 = 99]"),
+    (["--tdm.relabel", "uniform"], "relabel"),
+])
+def test_train_cli_bad_input(tmp_path, args, needle):
+    p = _cli("--runs-root", str(tmp_path), *args)
+    assert p.returncode == 2, p.stderr
+    assert needle in p.stderr, p.stderr
+
+
+def test_train_cli_smoke_writes_run_folder_and_curve(tmp_path):
+    p = _cli("--budget", "smoke", "--runs-root", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    d = tmp_path / "tdm_iclr18" / "single" / TASK / "tdm" / "seed0"
+    assert (d / "curve.png").stat().st_size > 0 and "final distance to the goal" in p.stdout
+    assert runs.read_status(d)["state"] == "done"
+
+
+def test_overrides_are_checked():
+    assert split({"algo": "tdm", "tdm.max_tau": 3, "loop.total_steps": 9})[1]["tdm"] == {"max_tau": 3}
+    with pytest.raises(Exception, match="must be 'algo'"):
+        split({"critic_lr": 1e-3})
+
+
+def test_grids_follow_the_thesis():
+    e = experiments.EXPERIMENTS
+    paper = e["fig_5_2"].grids["paper"]
+    assert set(paper.tasks) == set(experiments.TASKS) and len(paper.seeds) == 3  # Fig. 5.2: 5 tasks, 3 seeds
+    taus = {dict(v)["tdm.max_tau"] for _, v in e["fig_5_3b"].grids["paper"].method_overrides}
+    assert {15, 25, 49} <= taus  # B.1.2's tau_max grid {15, 25, H - 1} on the pusher (H = 50)
+    scalar = dict(dict(e["fig_5_3a"].grids["paper"].method_overrides)["tdm_scalar"])
+    assert scalar == {"tdm.vectorized": False}
+    i_values = {dict(v)["agent.updates_per_step"] for _, v in e["fig_b_1"].grids["paper"].method_overrides}
+    assert {1, 5, 10} <= i_values  # B.1.2's I grid
+    t, d = hparams.tdm_configs("ant_pos")
+    assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position (REFERENCE.md)
+    assert d.tau == 1e-3 and d.actor_hidden == (300, 300) and d.critic_action_layer == 0  # B.1.3, rlkit
