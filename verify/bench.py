@@ -18,6 +18,10 @@ same run on the same machine:
 4. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
 5. ``ch3``    chapter 3's NAF and DDPG (I = 5, 2x200 nets) on the chapter's reacher: loop env
               steps/s, us per update of each update scan, and the task's own stepping rate.
+6. ``ch5``    chapter 5's TDM (at the task preset, I = 25 with 10,000 Eq. 5.8 goal candidates, and
+              at the local budget, I = 5 with 1,000), DDPG (preset ch5, I = 1) and the model-based
+              baseline (I = 1, 512x15 random shooting) on the 7-DoF reacher: loop env steps/s, us
+              per update of each update scan, and ms per action choice (``agent.act`` alone).
 
 Medians over interleaved repeats keep the numbers usable on a shared machine; the load average
 is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread options
@@ -25,14 +29,16 @@ is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread 
 thread pool as it is; the process's CPU affinity sets it (``taskset -c 0 python -m verify.bench``
 measures one core).
 
-    python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores)
-    python -m verify.bench --quick               # smoke check (~1 minute)
+    python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores, + ch5)
+    python -m verify.bench --quick               # smoke check (~1 minute, + ch5)
+    python -m verify.bench --sections ch5 --quick  # chapter 5 alone (~2.5 CPU-minutes: 3-5 minutes on 2 busy cores)
     python -m verify.bench --preset cleanrl --sections loop --out bench.json
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import sys
@@ -51,12 +57,12 @@ from common import runs, tasks
 from common.config import replace
 from common.ddpg import DDPG, ddpg_config
 from common.experiments import METRIC_NAMES
-from common.loop import LoopConfig, run
+from common.loop import LoopConfig, flat_obs, run
 from common.replay import replay_init, transition_spec
 
 TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
-SECTIONS = ("loop", "matmul", "tasks", "ch3")
+SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
 # machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
 CLEANRL_REF_SPS = (214.0, 240.0)
@@ -75,12 +81,16 @@ class Durations:
     chain: int  # products per timed call of the matmul chain
     task_seconds: float  # per task, split between env.step and mj_step (common.tasks.bench_steps)
     mj_seconds: float  # raw mj_step rate of HalfCheetah beside the loop, per repeat
+    # section ch5 (the TDM preset acts at a few env steps/s, so its loops are shorter)
+    ch5_learning_starts: int = 200  # env steps before learning starts (a multiple of reacher7dof's H = 100)
+    ch5_steps: int = 500  # env steps timed: DDPG, TDM at the local budget, model-based
+    ch5_preset_steps: int = 60  # env steps timed: TDM at the task preset
 
 
 DEFAULT = Durations(loop_steps=3_000, learning_starts=1_000, rounds=7, scan_updates=32, chain=64,
-                    task_seconds=0.8, mj_seconds=0.6)
+                    task_seconds=0.8, mj_seconds=0.6, ch5_learning_starts=200, ch5_steps=500, ch5_preset_steps=60)
 QUICK = Durations(loop_steps=500, learning_starts=1_000, rounds=3, scan_updates=8, chain=16,
-                  task_seconds=0.2, mj_seconds=0.2)
+                  task_seconds=0.2, mj_seconds=0.2, ch5_learning_starts=100, ch5_steps=100, ch5_preset_steps=20)
 
 
 def _progress(msg: str) -> None:
@@ -141,13 +151,23 @@ def matmul_chain(batch: int, width: int, n: int, parallel: int = 1):
     return (lambda: chain(hs, w)), 2.0 * batch * width * width * n * parallel
 
 
+def _agent_dims(agent) -> tuple[int, int]:
+    """(replay obs row size, action size) of an agent: its ``obs_dim, act_dim`` (DDPG, NAF, TDM) or
+    its layout's ``[s | g | t]`` size (the chapter-5 model-based baseline, which has no obs_dim)."""
+    if hasattr(agent, "obs_dim"):
+        return agent.obs_dim, agent.act_dim
+    return agent.lay.in_dim, agent.lay.act_dim
+
+
 def update_scan(agent, n: int):
     """An agent's compiled update scan on its own: ``n`` updates with minibatch sampling inside, state donated.
 
     The same computation as the loop's update call (common.loop.make_step_fns), minus its metric
-    sums and finiteness check, on a replay full of random transitions.
+    sums and finiteness check, on a replay full of random transitions. (For the chapter-5 agents,
+    whose rows are ``[s | g | t]``, ``t`` is random too: TDM's future-goal sampler clips the
+    episode end it implies to the valid range, which is all the timing needs.)
     """
-    obs_dim, act_dim = agent.obs_dim, agent.act_dim
+    obs_dim, act_dim = _agent_dims(agent)
     spec = transition_spec(obs_dim, act_dim)
     cap, rng = 100_000, np.random.default_rng(0)
     data = {k: rng.standard_normal((cap, *shape)) for k, (shape, _) in spec.items()}
@@ -189,10 +209,25 @@ class Kernels:
         return self.add_agent(f"update:{preset}", DDPG(ddpg_config(preset), self.obs_dim, self.act_dim))
 
     def add_agent(self, key: str, agent) -> str:
-        """The update scan of any agent with ``update_flops()`` (DDPG, NAF), under ``key``."""
+        """The update scan of any agent with ``update_flops()`` (DDPG, NAF, TDM, model-based), under ``key``."""
         if key not in self.items:
             call, agent = update_scan(agent, self.dur.scan_updates)
             self.items[key] = (call, agent.update_flops() * self.dur.scan_updates, self.dur.scan_updates, agent)
+        return key
+
+    def add_act(self, key: str, agent, obs: np.ndarray) -> str:
+        """One exploring action choice, ``agent.act(state, obs, True)`` jitted with the state donated (as
+        the loop's act call), on one network input ``obs``; timed like a matmul item (1 call, no FLOPs)."""
+        if key not in self.items:
+            act_j = jax.jit(lambda st, o: agent.act(st, o, True), donate_argnums=0)
+            box = {"state": agent.init(jax.random.PRNGKey(0))}
+            x = jnp.asarray(obs, jnp.float32)
+
+            def call():
+                box["state"], a = act_j(box["state"], x)
+                return a
+
+            self.items[key] = (call, 0.0, 1, None)
         return key
 
     def add_matmul(self, batch: int, width: int, parallel: int = 1) -> str:
@@ -276,21 +311,28 @@ class _StepClock(gym.Wrapper):
 
 
 def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0, agent=None, task: str = TASK,
-               metric_names: tuple[str, ...] = METRIC_NAMES) -> dict:
+               metric_names: tuple[str, ...] = METRIC_NAMES, make_env_fn=None, obs_fn=flat_obs,
+               warmup: int = 100, eval_steps: int | None = None) -> dict:
     """Env steps/s of :func:`common.loop.run` with DDPG ``preset`` (or ``agent``) on ``task`` after learning starts.
 
-    The timed window starts 100 steps after learning starts and ends at the last training step.
-    ``learning_starts`` is a multiple of HalfCheetah's 1000-step episodes, so both update calls
-    (inside an episode and at its boundary) compile before the window opens. The window holds
-    everything the loop does per step (env.step, store, the update/act call, device_get, episode
-    resets and boundary calls); the single evaluation (1 episode) and the final checkpoint come
-    after the last step, outside it.
+    The timed window starts ``warmup`` steps after learning starts and ends at the last training
+    step. ``learning_starts`` is a multiple of the task's horizon (HalfCheetah's 1000-step
+    episodes), so both update calls (at the boundary at ``learning_starts`` and inside the next
+    episode, one step later) compile before the window opens. The window holds everything the loop
+    does per step (env.step, store, the update/act call, device_get, episode resets and boundary
+    calls); the single evaluation (1 episode; cut to ``eval_steps`` steps if given) and the final
+    checkpoint come after the last step, outside it.
+
+    ``make_env_fn(seed)`` builds the env (default ``tasks.make(task, seed=seed)``; the training env
+    is wrapped in a step clock either way) and ``obs_fn`` is the loop's network input
+    (default ``common.loop.flat_obs``): chapter 5's TDM and model-based baseline pass
+    ``goals.make_env`` and ``goals.flat_obs_t``.
     """
     agent = agent or DDPG(ddpg_config(preset), tasks.spec(task).obs_dim, tasks.spec(task).act_dim)
     if dur.learning_starts % tasks.spec(task).horizon:
         raise ValueError(f"learning_starts={dur.learning_starts} must be a multiple of {task}'s horizon "
                          f"{tasks.spec(task).horizon} (so no update call compiles inside the timed window)")
-    start = dur.learning_starts + 100
+    start = dur.learning_starts + warmup
     total = start + dur.loop_steps
     cfg = replace(LoopConfig(), {"total_steps": total, "learning_starts": dur.learning_starts, "eval_every": total,
                                  "eval_episodes": 1, "checkpoint_every": total, "update_every": update_every,
@@ -298,21 +340,23 @@ def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0
     clocks = []
 
     def make_env(s: int) -> gym.Env:
-        env = tasks.make(task, seed=s)
+        env = make_env_fn(s) if make_env_fn is not None else tasks.make(task, seed=s)
         if s == seed:  # the training env (the eval env gets another seed)
             env = _StepClock(env)
             clocks.append(env)
+        elif eval_steps is not None:
+            env = gym.wrappers.TimeLimit(env, max_episode_steps=eval_steps)
         return env
 
     with tempfile.TemporaryDirectory(prefix="bench_loop_") as d:
         t0 = time.perf_counter()
         run(agent, make_env, cfg, Path(d) / "run", seed, {"task": task, "method": type(agent).__name__,
                                                           "preset": preset, "agent": agent.cfg, "budget": "bench"},
-            metric_names)
+            metric_names, obs_fn=obs_fn)
         wall = time.perf_counter() - t0
     ts = np.asarray(clocks[0].times)
     window = ts[total - 1] - ts[start - 1]
-    chunk = 250 if dur.loop_steps >= 1000 else 100
+    chunk = 250 if dur.loop_steps >= 1000 else 100 if dur.loop_steps >= 300 else max(1, dur.loop_steps // 3)
     chunks = [chunk / (ts[i + chunk - 1] - ts[i - 1]) for i in range(start, total - chunk + 1, chunk)]
     return {"preset": preset, "update_every": update_every, "env_steps_timed": total - start,
             "env_steps_per_s": (total - start) / window, "window_s": float(window),
@@ -404,6 +448,118 @@ def print_ch3(res: dict) -> None:
     print(_table(f"5. Chapter 3: NAF vs DDPG training loops on {CH3_TASK} at I = 5 (thesis 3.3)", ["", *ms], rows,
                  note=f"NAF / DDPG env steps/s: {ratio:.2f}x (same loop, same machine, measured one after the other)."),
           flush=True)
+
+
+# ----------------------------------------------------------------------------- chapter 5
+CH5_TASK = "reacher7dof"  # Fig. 5.2's 7-DoF reacher (100-step episodes, 7 actions, Eq. 5.8 goal choice)
+CH5_WARMUP = 20  # loop steps after learning starts before the window (the update calls compile in the first 2)
+CH5_EVAL_STEPS = 1  # the loop's closing evaluation, cut short (outside the window; the TDM preset acts slowly)
+CH5_NAMES = {"tdm-preset": "TDM (preset)", "tdm-local": "TDM (local)", "ddpg": "DDPG", "model-based": "model-based"}
+
+
+def ch5_agents(norm_rollouts: int) -> dict:
+    """TDM at the task preset (I = 25, 10,000 Eq. 5.8 candidates) and at the local budget (I = 5, 1,000),
+    DDPG preset ch5 (I = 1) on the plain ``[s | g]`` input, and the model-based baseline (I = 1, B.1.4's
+    512 x 15 random shooting) with ``norm_rollouts`` normalization rollouts."""
+    from papers.tdm_iclr18 import goals
+    from papers.tdm_iclr18.experiments import make_tdm
+    from papers.tdm_iclr18.mb import ModelBased, mb_config
+
+    lay = goals.layout(CH5_TASK)
+    probe = tasks.make(CH5_TASK, seed=0)
+    ddpg_obs = flat_obs(probe.reset(seed=0)[0]).shape[0]  # [s | g], as common.experiments.run_ddpg
+    probe.close()
+    return {"tdm-preset": make_tdm(CH5_TASK),
+            "tdm-local": make_tdm(CH5_TASK, {"goal_candidates": 1_000}, {"updates_per_step": 5}),
+            "ddpg": DDPG(ddpg_config("ch5"), ddpg_obs, lay.act_dim),
+            "model-based": ModelBased(mb_config(norm_rollouts=norm_rollouts), lay)}
+
+
+def ch5_section(dur: Durations) -> dict:
+    """Chapter 5 training throughput on ``CH5_TASK``: TDM (preset, local) vs DDPG vs model-based loops,
+    update scans and action choices timed in rounds interleaved with the loops."""
+    from papers.tdm_iclr18 import goals
+    from papers.tdm_iclr18.experiments import TDM_METRICS
+    from papers.tdm_iclr18.mb import METRIC_NAMES as MB_METRICS
+
+    sp = tasks.spec(CH5_TASK)
+    ls = dur.ch5_learning_starts
+    if ls < sp.horizon or ls % sp.horizon:
+        raise ValueError(f"ch5_learning_starts={ls} must be a positive multiple of {CH5_TASK}'s horizon {sp.horizon}")
+    # The model-based agent's normalization statistics come from the replay's first N = norm_rollouts * H
+    # rows (ModelBased.sample). mb.run_mb makes those rows random-action rollouts (random_steps =
+    # learning_starts = N, 2,000 on reacher7dof); the bench keeps random_steps 0 and the Durations'
+    # learning_starts, with norm_rollouts = learning_starts / H so that N = learning_starts: the rows
+    # exist when the updates start. (They come from the shooting policy, not random actions: that
+    # changes what the model learns, not what a step costs.)
+    agents = ch5_agents(ls // sp.horizon)
+    probe = goals.make_env(CH5_TASK, 0)
+    obs, _ = probe.reset(seed=0)
+    probe.close()
+    metrics = {"tdm-preset": TDM_METRICS, "tdm-local": TDM_METRICS, "ddpg": METRIC_NAMES, "model-based": MB_METRICS}
+    kern = Kernels(dur, sp.obs_dim, sp.act_dim)  # (its obs/act sizes serve add_update only, unused here)
+    upd = {m: kern.add_agent(f"update:ch5-{m}", a) for m, a in agents.items()}
+    act = {m: kern.add_act(f"act:ch5-{m}", a, flat_obs(obs) if m == "ddpg" else goals.flat_obs_t(obs))
+           for m, a in agents.items()}
+    items = [*upd.values(), *act.values()]
+    out = {}
+    for m, a in agents.items():
+        kern.rounds(items, (dur.rounds + 1) // 2, m)
+        d = dataclasses.replace(dur, learning_starts=ls,
+                                loop_steps=dur.ch5_preset_steps if m == "tdm-preset" else dur.ch5_steps)
+        _progress(f"ch5 loop {m} on {CH5_TASK} (I = {a.updates_per_step}): {ls} steps before learning starts, "
+                  f"{CH5_WARMUP} warm-up, {d.loop_steps} timed")
+        kw = {} if m == "ddpg" else {"make_env_fn": lambda s: goals.make_env(CH5_TASK, s), "obs_fn": goals.flat_obs_t}
+        lp = bench_loop("ch5", d, agent=a, task=CH5_TASK, metric_names=metrics[m], warmup=CH5_WARMUP,
+                        eval_steps=CH5_EVAL_STEPS, **kw)
+        _progress(f"ch5 loop {m}: {lp['env_steps_per_s']:.1f} env steps/s")
+        kern.rounds(items, dur.rounds // 2, m)
+        out[m] = {**lp, "kernel_around_loop": kern.summary(upd[m], m),
+                  "ms_per_act_around_loop": kern.summary(act[m], m)["seconds_per_call"] * 1e3}
+    env = tasks.bench_steps(CH5_TASK, seconds=2 * dur.mj_seconds)
+    for m, a in agents.items():
+        out[m]["kernel"] = kern.summary(upd[m])
+        act_s = kern.summary(act[m])
+        out[m]["ms_per_act"] = act_s["seconds_per_call"] * 1e3
+        out[m]["act_rounds"] = act_s["rounds"]
+        out[m]["action_choice"] = (f"Eq. 5.8, {a.plan.n_candidates} candidates" if m.startswith("tdm")
+                                   else f"shooting {a.cfg.n_sequences}x{a.cfg.plan_horizon}" if m == "model-based"
+                                   else "policy + OU noise")
+        out[m]["env_only_steps_per_s"] = env["env_steps_per_s"]
+    return out
+
+
+def print_ch5(res: dict) -> None:
+    ms = list(res)
+    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    rows = [
+        ["networks, batch", *g(lambda r: f"{r['kernel']['hidden']}, {r['kernel']['batch']}")],
+        ["updates per env step (I)", *g(lambda r: f"{r['updates_per_env_step']}")],
+        ["action choice", *g(lambda r: r["action_choice"])],
+        ["env steps timed (after learning starts + warm-up)", *g(lambda r: f"{r['env_steps_timed']}")],
+        ["env steps/s, full loop after learning starts", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
+        ["  same, chunks: median (min-max) [chunk steps]",
+         *g(lambda r: "{:.1f} ({:.1f}-{:.1f}) [{}]".format(
+            _median(r["env_steps_per_s_chunks"]), min(r["env_steps_per_s_chunks"]), max(r["env_steps_per_s_chunks"]),
+            r["chunk_steps"]))],
+        ["us per update, update scan alone", *g(lambda r: f"{r['kernel']['us_per_update']:.0f}")],
+        ["FLOPs per update (update_flops)", *g(lambda r: f"{r['kernel']['flops_per_update'] / 1e6:.1f} M")],
+        ["achieved GFLOP/s, update scan", *g(lambda r: f"{r['kernel']['gflops']:.1f}")],
+        ["ms per act (jitted agent.act alone)", *g(lambda r: f"{r['ms_per_act']:.2f}")],
+        ["share of loop step time: I x update / act",
+         *g(lambda r: "{:.0f}% / {:.0f}%".format(
+            100 * r["kernel"]["us_per_update"] * 1e-6 * r["updates_per_env_step"] * r["env_steps_per_s"],
+            100 * r["ms_per_act"] * 1e-3 * r["env_steps_per_s"]))],
+        [f"env steps/s, {CH5_TASK} alone (random actions)", *g(lambda r: f"{r['env_only_steps_per_s']:.0f}")],
+    ]
+    base = res["ddpg"]["env_steps_per_s"] if "ddpg" in res else float("nan")
+    ratio = lambda m: res[m]["env_steps_per_s"] / base if m in res else float("nan")  # noqa: E731
+    note = (f"TDM (preset) / DDPG env steps/s: {ratio('tdm-preset'):.3f}x; TDM (local) / DDPG: "
+            f"{ratio('tdm-local'):.3f}x (same loop, same machine, measured one after the other).\n"
+            "update scan and act: medians of rounds interleaved with the loops; share = that time x the loop's "
+            "env steps/s (the rest: env.step, store, transfers, resets).")
+    print(_table(f"6. Chapter 5: TDM vs DDPG vs model-based training loops on {CH5_TASK} (thesis 5.5, Fig. 5.2)",
+                 ["", *(CH5_NAMES.get(m, m) for m in ms)], rows, note=note), flush=True)
 
 
 # ----------------------------------------------------------------------------- tasks
@@ -586,6 +742,9 @@ def main(argv: list[str] | None = None) -> dict:
     if "ch3" in sections:
         out["ch3"] = ch3_section(dur)
         print_ch3(out["ch3"])
+    if "ch5" in sections:
+        out["ch5"] = ch5_section(dur)
+        print_ch5(out["ch5"])
 
     out["runtime_s"] = time.perf_counter() - t_start
     out["load_avg_1m_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
