@@ -593,13 +593,27 @@ def plan(experiment: Experiment, budget: str, runs_root: str | os.PathLike) -> l
     return out
 
 
+def select(cells: list[tuple[Cell, str]], methods: Sequence[str] | None = None,
+           tasks: Sequence[str] | None = None) -> list[tuple[Cell, str]]:
+    """The cells whose method is in ``methods`` and task in ``tasks`` (``None``: all); a name the
+    grid does not have is a :class:`SweepError` listing the grid's names."""
+    for what, names, have in (("method", methods, {c.method for c, _ in cells}),
+                              ("task", tasks, {c.task for c, _ in cells})):
+        unknown = sorted(set(names or ()) - have)
+        if unknown:
+            raise SweepError(f"unknown {what}(s) {unknown} for this grid; known: {sorted(have)}")
+    return [(c, s) for c, s in cells if (methods is None or c.method in methods) and (tasks is None or c.task in tasks)]
+
+
 def run_sweep(experiment: Experiment, budget: str, *, runs_root: str | os.PathLike = DEFAULT_RUNS_ROOT,
               workers: int | None = None, backend: str = "process", address: str | None = None,
-              capture_output: bool = True, log: Callable[[str], None] | None = None) -> SweepResult:
+              capture_output: bool = True, log: Callable[[str], None] | None = None,
+              methods: Sequence[str] | None = None, tasks: Sequence[str] | None = None) -> SweepResult:
     """Run the unfinished cells of ``experiment`` at ``budget`` and return what happened.
 
     ``workers``: parallel processes (process backend; default ``os.cpu_count()``) or the most
     Ray tasks in flight (ray backend; default: all at once, Ray schedules them by CPU).
+    ``methods`` / ``tasks``: run only those cells of the grid (:func:`select`).
     """
     log = log or (lambda s: print(s, flush=True))
     if backend not in ("process", "ray"):
@@ -620,7 +634,7 @@ def run_sweep(experiment: Experiment, budget: str, *, runs_root: str | os.PathLi
         if address:
             _check_reachable(address)
     runs_root = Path(runs_root).resolve()
-    cells = plan(experiment, budget, runs_root)
+    cells = select(plan(experiment, budget, runs_root), methods, tasks)
     skipped = [c for c, s in cells if s == "done"]
     todo = [(c, s) for c, s in cells if s != "done"]
     n_resume = sum(s == "resume" for _, s in todo)
@@ -835,7 +849,10 @@ def main(argv: Sequence[str] | None = None, experiments: Mapping[str, Experiment
     p.add_argument("--list", action="store_true", help="list the known experiments and exit")
     p.add_argument("--dry-run", action="store_true", help="print each cell's state and what would run; run nothing")
     p.add_argument("--show-output", action="store_true", help="let cells print to the terminal, not sweep.log")
+    p.add_argument("--methods", default=None, help="comma-separated: run only these methods of the grid")
+    p.add_argument("--tasks", default=None, help="comma-separated: run only these tasks of the grid")
     args = p.parse_args(argv)
+    only = {k: (v.split(",") if v else None) for k, v in (("methods", args.methods), ("tasks", args.tasks))}
     try:
         known = discover_experiments() if experiments is None else dict(experiments)
         if args.list:
@@ -849,14 +866,14 @@ def main(argv: Sequence[str] | None = None, experiments: Mapping[str, Experiment
         if args.address and args.backend != "ray":
             raise SweepError("--address is for --backend ray")
         if args.dry_run:
-            cells = plan(exp, args.budget, args.runs_root)
+            cells = select(plan(exp, args.budget, args.runs_root), **only)
             for cell, state in cells:
                 print(f"{state:<7} {cell.run_dir(args.runs_root)}  {cell.overrides_dict or ''}")
             todo = sum(s != "done" for _, s in cells)
             print(f"{len(cells)} cells: {len(cells) - todo} done, {todo} would run")
             return 0
         result = run_sweep(exp, args.budget, runs_root=args.runs_root, workers=args.workers,
-                           backend=args.backend, address=args.address, capture_output=not args.show_output)
+                           backend=args.backend, address=args.address, capture_output=not args.show_output, **only)
     except SweepError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

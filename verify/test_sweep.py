@@ -95,6 +95,20 @@ def test_grid_cells_and_override_precedence():
     assert hash(cells[0]) == hash(Cell("p", "e", "a", "m1", 0, {"steps": 5, "lr": 1.0}))
 
 
+def test_select_a_subset_of_the_grid(tmp_path, capsys):
+    """--methods / --tasks restrict a sweep (and its dry run) to those cells; unknown names are errors."""
+    exp = make_experiment()
+    cells = sweep.plan(exp, "smoke", tmp_path)
+    assert [c.method for c, _ in sweep.select(cells, methods=["bad"])] == ["bad", "bad"]
+    assert sweep.select(cells, tasks=["point"]) == cells
+    with pytest.raises(sweep.SweepError, match=r"unknown method\(s\) \['ugly'\] for this grid; known: \['bad', 'good'\]"):
+        sweep.select(cells, methods=["ugly"])
+    assert sweep.main(["toy", "--budget", "smoke", "--runs-root", str(tmp_path), "--dry-run", "--methods", "good"],
+                      experiments={"toy": exp}) == 0
+    out = capsys.readouterr().out
+    assert "/good/seed0" in out and "/bad/" not in out and "2 cells" in out
+
+
 @pytest.mark.parametrize("build, match", [
     (lambda: Grid((), ("m",), (0,)), "tasks is empty"),
     (lambda: Grid(("a/b",), ("m",), (0,)), "folder name"),

@@ -120,3 +120,18 @@ def test_grids_follow_the_thesis():
     t, d = hparams.tdm_configs("ant_pos")
     assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position (REFERENCE.md)
     assert d.tau == 1e-3 and d.actor_hidden == (300, 300) and d.critic_action_layer == 0  # B.1.3, rlkit
+
+
+def test_evaluate_cli_reloads_a_tdm_checkpoint(short_run, capsys):
+    """papers.tdm_iclr18.evaluate rebuilds the run's TDM from config.json + checkpoint and evaluates it
+    under both extractions; a non-TDM run folder is refused with exit code 2."""
+    from papers.tdm_iclr18 import evaluate
+
+    method, d = short_run
+    rc = evaluate.main([str(d), "--extraction", "eq_5_9", "eq_5_8", "--candidates", "16", "--episodes", "1"])
+    out, err = capsys.readouterr()
+    if method != "tdm":
+        assert rc == 2 and "not a TDM run" in err
+        return
+    assert rc == 0, err
+    assert "task_goal (eq_5_9" in out and "reacher_free (eq_5_8, 16 candidates)" in out and "final distance" in out
