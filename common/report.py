@@ -561,10 +561,8 @@ def plot_curves(s: Summary, path: str | os.PathLike) -> None:
     fig.suptitle(f"{s.experiment.name} ({s.budget or 'budget not recorded'})\nseed mean, 95% bootstrap CI band",
                  fontsize="medium")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    runs.save_png(fig, path, dpi=110)
     plt.close(fig)
-    runs.atomic_write_bytes(path, buf.getvalue())
 
 
 @dataclasses.dataclass(frozen=True)

@@ -106,11 +106,8 @@ def plot_curve(metrics_csv: Path, png: Path, title: str) -> None:
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = png.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    runs.save_png(fig, png)
     plt.close(fig)
-    tmp.replace(png)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from common import runs
-from common.config import replace
+from common.config import ConfigError, replace
 from common.loop import LoopConfig
 from papers.tdm_iclr18 import experiments, hparams
 from papers.tdm_iclr18.experiments import run_one, split
@@ -103,7 +103,7 @@ def test_train_cli_smoke_writes_run_folder_and_curve(tmp_path):
 
 def test_overrides_are_checked():
     assert split({"algo": "tdm", "tdm.max_tau": 3, "loop.total_steps": 9})[1]["tdm"] == {"max_tau": 3}
-    with pytest.raises(Exception, match="must be 'algo'"):
+    with pytest.raises(ConfigError, match="must be 'algo'"):
         split({"critic_lr": 1e-3})
 
 

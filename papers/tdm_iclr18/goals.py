@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from common import tasks
+from common.config import ConfigError
 
 PLANNERS = ("task_goal", "reacher_free", "pusher_stages")
 
@@ -71,7 +72,7 @@ def layout(task: str) -> Layout:
     """The :class:`Layout` of a registered chapter-5 task (unknown or non-goal task: clear error)."""
     spec = tasks.spec(task)
     if not spec.goal_conditioned:
-        raise ValueError(f"task {task!r} has no goal; chapter-5 methods need one of {tasks.names(5)}")
+        raise ConfigError(f"task {task!r} has no goal; chapter-5 methods need one of {tasks.names(5)}")
     return Layout(task, spec.obs_dim, spec.act_dim, tuple(spec.goal_indices), tuple(spec.goal_weights), spec.horizon)
 
 
@@ -94,6 +95,13 @@ class StepIndex(gym.ObservationWrapper):
 
     def observation(self, obs):
         return {**obs, "t": np.array([self._t], np.float32)}
+
+
+def eval_key(t: jax.Array) -> jax.Array:
+    """The PRNG key of a stochastic action choice during evaluation (Eq. 5.8's candidates, the
+    model-based baseline's random sequences): evaluation does not thread the agent state, so the key
+    is PRNGKey(0) folded with the episode step ``t``, different per step, the same across episodes."""
+    return jax.random.fold_in(jax.random.PRNGKey(0), t.astype(jnp.int32))
 
 
 def make_env(task: str, seed: int) -> gym.Env:
@@ -124,7 +132,7 @@ def task_reward(task: str):
     if task in ("cheetah_vel", "ant_pos", "ant_posvel"):  # B.1.6: weighted L1
         w = jnp.asarray(tasks.spec(task).goal_weights, jnp.float32)
         return lambda ag, dg: -jnp.sum(w.reshape((1,) * (jnp.ndim(ag) - 1) + (-1,)) * jnp.abs(ag - dg), axis=-1)
-    raise ValueError(f"no chapter-5 task reward for {task!r}; known: {tasks.names(5)}")
+    raise ConfigError(f"no chapter-5 task reward for {task!r}; known: {tasks.names(5)}")
 
 
 def task_distance(task: str):
@@ -137,7 +145,7 @@ def task_distance(task: str):
     if task in ("cheetah_vel", "ant_pos", "ant_posvel"):
         r = task_reward(task)
         return lambda ag, dg: -r(ag, dg)
-    raise ValueError(f"no chapter-5 task distance for {task!r}; known: {tasks.names(5)}")
+    raise ConfigError(f"no chapter-5 task distance for {task!r}; known: {tasks.names(5)}")
 
 
 # ----------------------------------------------------------------------------- rollout goals
@@ -165,16 +173,16 @@ class Planner:
 
     def __post_init__(self):
         if self.kind not in PLANNERS:
-            raise ValueError(f"planner kind {self.kind!r}; known: {PLANNERS}")
+            raise ConfigError(f"planner kind {self.kind!r}; known: {PLANNERS}")
 
 
 def planner(task: str, extraction: str, n_candidates: int) -> Planner:
     """The planner of ``task`` for ``extraction`` in {"auto" (B.1.6's choice), "eq_5_9", "eq_5_8"}."""
     if extraction not in ("auto", "eq_5_8", "eq_5_9"):
-        raise ValueError(f"extraction {extraction!r}; known: auto, eq_5_8, eq_5_9")
+        raise ConfigError(f"extraction {extraction!r}; known: auto, eq_5_8, eq_5_9")
     kind = "task_goal" if extraction == "eq_5_9" else _EQ_5_8.get(task, "task_goal")
     if extraction == "eq_5_8" and task not in _EQ_5_8:
-        raise ValueError(f"extraction eq_5_8 is defined for {sorted(_EQ_5_8)} (B.1.6), not {task!r}")
+        raise ConfigError(f"extraction eq_5_8 is defined for {sorted(_EQ_5_8)} (B.1.6), not {task!r}")
     if kind != "reacher_free":
         return Planner(kind)
     env = tasks.make(task, seed=0)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from common.config import hp, replace, validate
+from common.config import ConfigError, hp, replace, validate
 from common.ddpg import ACTIVATIONS, DDPG, DDPGState, ddpg_config
 from common.loop import LoopConfig, run
 from common.nets import mlp_apply
@@ -46,7 +46,7 @@ class HERConfig:
 def her_configs(method: str, her: dict | None = None, ddpg: dict | None = None) -> tuple[HERConfig, object]:
     """``(HERConfig, DDPGConfig)`` of ``method`` ("her" or "ddpg_sparse") with field overrides."""
     if method not in METHODS:
-        raise ValueError(f"unknown goal-conditioned baseline {method!r}; known: {list(METHODS)}")
+        raise ConfigError(f"unknown goal-conditioned baseline {method!r}; known: {list(METHODS)}")
     base = {"future_fraction": 0.0} if method == "ddpg_sparse" else {}
     hcfg = replace(HERConfig(), {**base, **(her or {})})
     # B.1.3: "polyak averaging coefficient of ... 0.95 for HER and DDPG-Sparse" (preset ch5 has 0.999)
@@ -63,7 +63,7 @@ class HER(DDPG):
 
     def __post_init__(self):
         if self.lay is None or self.obs_dim != self.lay.obs_dim + self.lay.goal_dim:
-            raise ValueError("HER needs the task's Layout and obs_dim = layout.obs_dim + layout.goal_dim")
+            raise ConfigError("HER needs the task's Layout and obs_dim = layout.obs_dim + layout.goal_dim")
 
     def sample(self, replay, key):
         lay, c = self.lay, self.her

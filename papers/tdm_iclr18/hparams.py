@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.config import hp, replace, validate
+from common.config import ConfigError, hp, replace, validate
 from common.ddpg import DDPGConfig, ddpg_config
 
 DDPG_PRESET = "ch5"
@@ -53,8 +53,9 @@ TASK_PRESETS: dict[str, dict] = {
 def tdm_configs(task: str, tdm: dict | None = None, ddpg: dict | None = None) -> tuple[TDMConfig, DDPGConfig]:
     """The task's TDM point (TASK_PRESETS) on DDPG preset ch5, with field overrides applied."""
     if task not in TASK_PRESETS:
-        raise ValueError(f"no TDM preset for task {task!r}; known: {sorted(TASK_PRESETS)}")
+        raise ConfigError(f"no TDM preset for task {task!r}; known: {sorted(TASK_PRESETS)}")
     p = TASK_PRESETS[task]
     tcfg = replace(TDMConfig(), {"max_tau": p["max_tau"], "reward_scale": p["reward_scale"], **(tdm or {})})
+    # gamma 1: Eq. 5.5 has no discount (TDM's target never reads gamma; the value keeps config.json truthful)
     dcfg = ddpg_config(DDPG_PRESET, **{"updates_per_step": p["I"], "gamma": 1.0, **(ddpg or {})})
     return tcfg, dcfg

@@ -37,19 +37,18 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from common.config import hp, replace, validate
+from common.config import ConfigError, hp, replace, validate
 from common.loop import LoopConfig, run
 from common.nets import mlp_apply, mlp_flops, mlp_init
 from common.replay import replay_sample
 from papers.tdm_iclr18 import goals
-from papers.tdm_iclr18.goals import Layout, task_reward
+from papers.tdm_iclr18.goals import Layout, eval_key, task_reward
 
 # ours (B.1.4 silent): a dimension whose std over the normalization rollouts is below STD_FLOOR is
 # not scaled (std := 1). Flooring at 1e-6 instead breaks pusher2d: random actions never move the puck
 # (its 2 delta dimensions are exactly 0 over 20 rollouts), so a later push of 0.01 becomes a
 # normalized target of 1e4 and the loss jumps to ~1e5 (measured); rlkit's std + 1e-8 has the same problem.
 STD_FLOOR = 1e-6
-EVAL_KEY = 0  # evaluation (not threaded through the state) draws its sequences from PRNGKey(0) folded with t
 METRIC_NAMES = ("model_loss",)
 
 
@@ -197,7 +196,7 @@ class ModelBased:
             key, sub = jax.random.split(state.key)
             state = state._replace(key=key)
         else:
-            sub = jax.random.fold_in(jax.random.PRNGKey(EVAL_KEY), self.lay.split(obs)[2].astype(jnp.int32))
+            sub = eval_key(self.lay.split(obs)[2])
         return state, self.plan(state.model, state.stats, obs, sub)
 
     # ------------------------------------------------------------------ learning
@@ -243,7 +242,7 @@ def run_mb(task: str, seed: int, overrides: dict, loop_cfg: LoopConfig, run_dir:
     agent = ModelBased(cfg, lay)
     n = agent.n_stats
     if loop_cfg.replay_capacity < n:
-        raise ValueError(f"replay_capacity = {loop_cfg.replay_capacity} is below the {n} rows of the "
+        raise ConfigError(f"replay_capacity = {loop_cfg.replay_capacity} is below the {n} rows of the "
                          f"{cfg.norm_rollouts} normalization rollouts")
     start = max(loop_cfg.learning_starts, n)
     loop_cfg = dataclasses.replace(loop_cfg, learning_starts=start, random_steps=start)

@@ -30,11 +30,12 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from common.config import ConfigError
 from common.ddpg import DDPG, DDPGState
 from common.nets import mlp_apply, mlp_flops
 from common.noise import noise_step
 from common.replay import capacity
-from papers.tdm_iclr18.goals import Layout, Planner, pusher_goal, task_reward
+from papers.tdm_iclr18.goals import Layout, Planner, eval_key, pusher_goal, task_reward
 from papers.tdm_iclr18.hparams import TDMConfig
 
 
@@ -64,13 +65,13 @@ class TDM(DDPG):
 
     def __post_init__(self):
         if self.lay is None:
-            raise ValueError("TDM needs the task's Layout (papers.tdm_iclr18.goals.layout(task))")
+            raise ConfigError("TDM needs the task's Layout (papers.tdm_iclr18.goals.layout(task))")
         if self.obs_dim != self.lay.in_dim:
-            raise ValueError(f"TDM: obs_dim {self.obs_dim} != the layout's [s | g | t] size {self.lay.in_dim}")
+            raise ConfigError(f"TDM: obs_dim {self.obs_dim} != the layout's [s | g | t] size {self.lay.in_dim}")
         if self.cfg.batch_norm:
-            raise ValueError("TDM: batch_norm is not supported (the thesis's TDM has none, B.1.3)")
+            raise ConfigError("TDM: batch_norm is not supported (the thesis's TDM has none, B.1.3)")
         if self.tdm.max_tau > self.lay.horizon - 1:
-            raise ValueError(f"TDM: max_tau = {self.tdm.max_tau} must be in [0, H - 1 = {self.lay.horizon - 1}]")
+            raise ConfigError(f"TDM: max_tau = {self.tdm.max_tau} must be in [0, H - 1 = {self.lay.horizon - 1}]")
 
     @property
     def critic_out_dim(self) -> int:
@@ -176,7 +177,7 @@ class TDM(DDPG):
             k, sub = jax.random.split(state.noise.key)
             state = state._replace(noise=state.noise._replace(key=k))
         else:
-            sub = jax.random.fold_in(jax.random.PRNGKey(0), self.lay.split(obs)[2].astype(jnp.int32))
+            sub = eval_key(self.lay.split(obs)[2])
         _, a = self.choose(state.actor, state.critic, obs, sub)
         if not explore:
             return state, a

@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
                       {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
                       meta={"command": f"{PROG} " + " ".join(argv)})
-    except (ConfigError, ValueError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError,
+    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError,
             sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -157,11 +157,8 @@ def plot_distance(metrics_csv: Path, png: Path, title: str) -> None:
     a2.legend()
     fig.suptitle(title)
     fig.tight_layout()
-    png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = png.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    runs.save_png(fig, png)
     plt.close(fig)
-    tmp.replace(png)
 
 
 if __name__ == "__main__":
