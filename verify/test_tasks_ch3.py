@@ -423,6 +423,20 @@ def test_gripper_single_target_variant_and_bad_range():
         tasks.make("gripper", seed=0, object_range=(0.3, 0.1))
 
 
+def test_reacher_single_target_variant():
+    env = tasks.make("reacher", seed=0, single_target=True)
+    obs = np.stack([env.reset()[0] for _ in range(20)])
+    target = _block(env, "target")
+    np.testing.assert_allclose(obs[:, target], np.tile(env.unwrapped.SINGLE_TARGET, (20, 1)), atol=1e-6)
+    angles = np.arctan2(obs[:, 3:6], obs[:, 0:3])  # joint_cos_sin = (cos j1..j3, sin j1..j3)
+    assert np.all(np.abs(angles) <= 0.1 + 1e-6) and np.ptp(angles, axis=0).min() > 0.05  # low-variance, not fixed
+    assert np.linalg.norm(env.unwrapped.SINGLE_TARGET) < env.unwrapped.R_MAX  # reachable
+    random = tasks.make("reacher", seed=0)
+    assert np.ptp(np.stack([random.reset()[0][target] for _ in range(5)]), axis=0).min() > 0.01
+    with pytest.raises(ValueError, match="single_target"):
+        tasks.make("reacher", seed=0, single_target="yes")
+
+
 def test_gripperM_platform_moves_the_arm():
     env = tasks.make("gripperM", seed=0)
     env.reset()

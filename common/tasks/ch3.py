@@ -223,6 +223,12 @@ class Reacher(_PlanarArm):
     Observation (15): cos and sin of the 3 joint angles, 3 joint velocities,
     tip xy, target xy, tip - target xy.
     Reward: ``-s (smooth_distance(|tip - target|, 0.02) + c_a |a|^2)``.
+
+    ``single_target=True`` is 3.3.3's "single-target variant" for the fitted time-varying linear
+    models, which need "the initial state to be either deterministic or low-variance Gaussian"
+    (3.2.3; the thesis gives neither the target nor the start): target fixed at ``SINGLE_TARGET``
+    (r = 0.22 m, 117 degrees from the arm's rest direction), start joints ``SINGLE_START`` +
+    U(-0.1, 0.1) rad each (the gripper's arm noise), zero velocity.
     """
 
     OBS_DIM, ACT_DIM, DT = 15, 3, 0.02
@@ -235,8 +241,14 @@ class Reacher(_PlanarArm):
     }
     DELTA = 0.02
     R_MIN, R_MAX = 0.05, 0.32
+    SINGLE_TARGET = (-0.1, 0.196)
+    SINGLE_START = (0.0, 0.0, 0.0)
+    SINGLE_NOISE = 0.1
 
-    def __init__(self, **kwargs):
+    def __init__(self, single_target: bool = False, **kwargs):
+        if not isinstance(single_target, bool):
+            raise ValueError(f"single_target={single_target!r} must be True or False")
+        self.single_target = single_target
         super().__init__(ch3_models.reacher(), **kwargs)
 
     def _features(self, model):
@@ -247,6 +259,10 @@ class Reacher(_PlanarArm):
         ]
 
     def _reset_task(self):
+        if self.single_target:
+            self.data.qpos[:] = np.asarray(self.SINGLE_START) + self._uniform(-self.SINGLE_NOISE, self.SINGLE_NOISE, 3)
+            self.data.mocap_pos[0] = [*self.SINGLE_TARGET, 0.0]
+            return
         self.data.qpos[:] = [self._uniform(-math.pi, math.pi), *self._uniform(-2.5, 2.5, 2)]
         r = math.sqrt(self._uniform(self.R_MIN**2, self.R_MAX**2))
         phi = self._uniform(-math.pi, math.pi)

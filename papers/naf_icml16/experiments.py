@@ -4,6 +4,11 @@
   episodes to reach within 5% of it.
 - ``fig_3_3``: NAF vs NAF-P (precision-term exploration from step 50,000) vs DDPG, canada2d first.
 - ``sweep_3_3_1``: the 3.3.1 sweep space (batch norm x Adam lr x noise scale) for both methods.
+- ``fig_3_4``: Algorithm 2 (``mb_loop``) on the single-target reacher (and gripper at the paper
+  budget): plain NAF vs iLQG mixing vs imagination rollouts under the true, fitted time-varying
+  linear (TVLG) and neural-network models.
+- ``table_3_3``: best-case acceleration with the true dynamics on reacher, canada2d and cheetah
+  (MPC exploration, 3.3.2).
 
 Every cell runs one sweep point; by default the point of :class:`NAFConfig`'s defaults (batch
 norm off, lr 1e-3, noise 0.3), for DDPG mapped by :func:`hparams.ddpg_overrides`. The thesis
@@ -65,6 +70,49 @@ def run_one(task: str, seed: int, algo: str, agent_overrides: Mapping[str, Any],
     raise ConfigError(f"unknown chapter-3 method {algo!r}; known: {list(hparams.METHODS)}")
 
 
+# ----------------------------------------------------------------------------- Algorithm 2 cells
+# Task variants of 3.3.3 ("single-target variants of two of the manipulation tasks"): grid task name ->
+# (registered task, its options).
+TASK_VARIANTS: dict[str, tuple[str, dict]] = {
+    "reacher_single": ("reacher", {"single_target": True}),
+    "gripper_single": ("gripper", {"object_range": (0.25, 0.25)}),
+}
+
+
+def base_task(name: str) -> tuple[str, dict]:
+    """``(registered task, task options)`` of a grid task name (a Table 3.1 domain or a :data:`TASK_VARIANTS` key)."""
+    return TASK_VARIANTS.get(name, (name, {}))
+
+
+def mb_method(name: str) -> tuple[str, str]:
+    """``(mb_loop.MB_METHODS label, model)`` of an Algorithm 2 cell's method: ``naf`` (NAF alone with the
+    model-based hyperparameters, Table 3.3's "-") or ``<label>-<model>``, e.g. ``imr-tvlg``, ``ilqg_0.5-true``."""
+    from papers.naf_icml16.imagination import MODELS
+    from papers.naf_icml16.mb_loop import MB_METHODS
+
+    if name == "naf":
+        return "naf_mb", "true"  # no model is used (rollout_length 0, no iLQG episodes)
+    label, _, model = name.rpartition("-")
+    if label not in MB_METHODS or model not in MODELS:
+        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>' with label in "
+                          f"{list(MB_METHODS)} and model in {list(MODELS)}")
+    return label, model
+
+
+def run_mb_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """The sweep's entry point for Algorithm 2 cells (fig_3_4, table_3_3); overrides ``agent.*``, ``mb.*``, ``loop.*``."""
+    from papers.naf_icml16.mb_loop import run_mb
+
+    over = dict(cell.overrides_dict)
+    mb = {k[3:]: v for k, v in over.items() if k.startswith("mb.")}
+    _, agent, loop = split_overrides({k: v for k, v in over.items() if not k.startswith("mb.")})
+    label, model = mb_method(cell.method)
+    task, task_kwargs = base_task(cell.task)
+    run_mb(task, cell.seed, label, model, agent, mb, replace(LoopConfig(), loop), run_dir, resume,
+           {"paper": cell.paper, "experiment": cell.experiment, "budget": budget, "grid_task": cell.task},
+           meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"}, task_kwargs=task_kwargs)
+
+
 def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     """The sweep's entry point for chapter-3 cells (``Experiment.run_fn``)."""
     over = dict(cell.overrides_dict)
@@ -96,7 +144,7 @@ _EVAL_EVERY_EPISODES = 10
 
 def loop_overrides(budget: str, task: str) -> dict:
     """The ``loop.*`` overrides of ``budget`` for ``task`` (any of the ten domains)."""
-    h = tasks.spec(task).horizon
+    h = tasks.spec(base_task(task)[0]).horizon
     if budget == "smoke":
         return dict(_SMOKE)
     if budget == "local":
@@ -156,6 +204,50 @@ _SWEEP_GRIDS = {
     "paper": _grid("paper", TASKS, tuple(_SWEEP), (0, 1, 2), method_overrides=_SWEEP),
 }
 
+# Fig. 3.4 (Algorithm 2). Local: the single-target reacher (3.3.3), where all three models apply and one
+# plain-NAF baseline serves them all: NAF 200 episodes, imagination runs 60 (each of their env steps costs
+# I * (l + 1) = 55 NAF updates, ~0.1 s on this VM). Paper: 1,000 episodes of the single-target reacher and
+# gripper (the thesis's x-axis is not given; Table 3.3's reacher converges within 740), 5 seeds, with the
+# iLQG-mixing columns of Fig. 3.4a.
+_MB_SMOKE = {**_SMOKE, "loop.total_steps": 700, "loop.eval_every": 350}
+
+
+def _episodes(task: str, n: int) -> dict:
+    return {"loop.total_steps": n * tasks.spec(base_task(task)[0]).horizon}
+
+
+_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-nn": 60}
+_FIG_3_4_GRIDS = {
+    "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
+    "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),
+                  task_overrides={"reacher_single": {**loop_overrides("local", "reacher_single"), "loop.eval_every": 500}},
+                  method_overrides={m: _episodes("reacher_single", n) for m, n in _FIG_3_4_LOCAL_EPISODES.items()}),
+    "paper": Grid(("reacher_single", "gripper_single"),
+                  ("naf", "ilqg_0.5-true", "imr-true", "imr_ilqg_0.5-true", "imr-tvlg", "imr_ilqg_0.5-tvlg", "imr-nn"),
+                  (0, 1, 2, 3, 4),
+                  task_overrides={t: {**loop_overrides("paper", t), **_episodes(t, 1_000)}
+                                  for t in ("reacher_single", "gripper_single")},
+                  exclude=(("gripper_single", "ilqg_0.5-true"), ("gripper_single", "imr_ilqg_0.5-true"))),
+}
+# Table 3.3: true dynamics, MPC exploration (3.3.2 "we therefore run iLQG with replanning"; replanning
+# every 10 steps over a 20-step plan: ours, the thesis gives neither). Local: the two cheapest columns on reacher.
+_MPC = {"mb.ilqg_replan_every": 10}
+_TABLE_3_3_METHODS = ("naf", "ilqg_0.5-true", "imr-true", "imr_ilqg_0.5-true", "imr_ilqg_1-true")
+_TABLE_3_3_GRIDS = {
+    "smoke": Grid(("reacher",), ("naf", "imr-true"), (0,), overrides=_MB_SMOKE),
+    "local": Grid(("reacher",), ("naf", "imr-true"), (0, 1, 2),
+                  task_overrides={"reacher": loop_overrides("local", "reacher")},
+                  method_overrides={"naf": _episodes("reacher", 300), "imr-true": _episodes("reacher", 100)}),
+    "paper": _grid("paper", ("reacher", "canada2d", "cheetah"), _TABLE_3_3_METHODS, (0, 1, 2, 3, 4),
+                   method_overrides={m: _MPC for m in _TABLE_3_3_METHODS if "ilqg" in m}),
+}
+# Table 3.3 (best test reward, episodes to within 5% of it): "-", "0.5", "ImR", "ImR,0.5", "ImR,1".
+_TABLE_3_3 = {"reacher": ((-0.488, 740), (-0.449, 670), (-0.448, 450), (-0.426, 430), (-0.548, 90)),
+              "canada2d": ((-6.23, 1970), (-6.23, 1580), (-5.89, 570), (-5.88, 140), (-12.0, 210)),
+              "cheetah": ((7.00, 580), (7.10, 1080), (7.36, 590), (7.29, 740), (6.43, 390))}
+TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
+                     for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row)}
+
 _METRIC = Metric("best_and_episodes_to_within", source="Table 3.2")
 EXPERIMENTS = {
     "table_3_2": Experiment(
@@ -170,4 +262,14 @@ EXPERIMENTS = {
         name="sweep_3_3_1", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_cell",
         grids=_SWEEP_GRIDS, metric=_METRIC,
         description="3.3.1 sweep: batch norm x Adam lr {1e-4, 1e-3, 1e-2} x noise {0.1, 0.3, 1.0}"),
+    "fig_3_4": Experiment(
+        name="fig_3_4", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
+        grids=_FIG_3_4_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
+        description="Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF vs iLQG mixing vs "
+                    "imagination rollouts (true, TVLG, NN models)"),
+    "table_3_3": Experiment(
+        name="table_3_3", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
+        grids=_TABLE_3_3_GRIDS, metric=Metric("best_and_episodes_to_within", source="Table 3.3"),
+        paper_numbers=TABLE_3_3_NUMBERS,
+        description="Table 3.3: best-case model-based acceleration with true dynamics (MPC exploration)"),
 }
