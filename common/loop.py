@@ -94,6 +94,22 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def scan_updates(agent: Agent, metric_names: tuple[str, ...], carry, replay: Replay, n_updates: int):
+    """``n_updates`` minibatches from ``replay`` and ``agent.update`` over them in one ``lax.scan``; adds
+    the metrics to ``carry.msum`` / ``mcount`` and folds the NaN guard into ``carry.healthy``. ``carry``
+    is any NamedTuple with ``agent, key, healthy, msum, mcount`` (:class:`Carry`, the async trainer's)."""
+    key, sub = jax.random.split(carry.key)
+    batches = jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(sub, n_updates))
+    st, ms = jax.lax.scan(agent.update, carry.agent, batches)
+    msum = {k: carry.msum[k] + jnp.nansum(ms[k]) for k in metric_names}
+    mcount = {k: carry.mcount[k] + jnp.sum(jnp.isfinite(ms[k])) for k in metric_names}
+    # NaN guard on the losses an agent always computes (a non-finite parameter reaches them
+    # within an update or two); the whole state is checked before each checkpoint is written.
+    # Checking the whole state here on every call cost 15% of the ch5 loop (make bench).
+    healthy = carry.healthy & jnp.all(jnp.stack([jnp.all(jnp.isfinite(ms[k])) for k in agent.health_metrics]))
+    return carry._replace(agent=st, key=key, healthy=healthy, msum=msum, mcount=mcount)
+
+
 def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):
     """The compiled calls of the loop; ``n_updates`` and ``random`` are static (few variants).
 
@@ -109,16 +125,7 @@ def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):
     def update(carry: Carry, replay: Replay, n_updates: int) -> Carry:
         if n_updates == 0:
             return carry
-        key, sub = jax.random.split(carry.key)
-        batches = jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(sub, n_updates))
-        st, ms = jax.lax.scan(agent.update, carry.agent, batches)
-        msum = {k: carry.msum[k] + jnp.nansum(ms[k]) for k in metric_names}
-        mcount = {k: carry.mcount[k] + jnp.sum(jnp.isfinite(ms[k])) for k in metric_names}
-        # NaN guard on the losses an agent always computes (a non-finite parameter reaches them
-        # within an update or two); the whole state is checked before each checkpoint is written.
-        # Checking the whole state here on every call cost 15% of the ch5 loop (make bench).
-        healthy = carry.healthy & jnp.all(jnp.stack([jnp.all(jnp.isfinite(ms[k])) for k in agent.health_metrics]))
-        return Carry(st, None, key, healthy, msum, mcount)
+        return scan_updates(agent, metric_names, carry, replay, n_updates)._replace(replay=None)
 
     def act(carry: Carry, obs: jax.Array, random: bool, new_episode: bool) -> tuple[Carry, jax.Array]:
         st, key = carry.agent, carry.key

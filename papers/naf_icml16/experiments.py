@@ -248,6 +248,20 @@ _TABLE_3_3 = {"reacher": ((-0.488, 740), (-0.449, 670), (-0.448, 450), (-0.426, 
 TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
                      for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row)}
 
+# Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
+# (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 3 seeds; run
+# one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
+_ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every": 1_500,
+                "async.eval_episodes": 5, "async.checkpoint_every": 15_000}
+_FIG_3_7_GRIDS = {
+    "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
+                  overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
+                             "async.eval_every": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
+    "local": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2), overrides=_ASYNC_LOCAL),
+    "paper": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2, 3, 4),
+                  overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every": 30_000}),
+}
+
 _METRIC = Metric("best_and_episodes_to_within", source="Table 3.2")
 EXPERIMENTS = {
     "table_3_2": Experiment(
@@ -267,6 +281,11 @@ EXPERIMENTS = {
         grids=_FIG_3_4_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
         description="Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF vs iLQG mixing vs "
                     "imagination rollouts (true, TVLG, NN models)"),
+    "fig_3_7": Experiment(
+        name="fig_3_7", paper="naf_icml16", run_fn="papers.naf_icml16.async_naf:run_cell",
+        grids=_FIG_3_7_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.7"),
+        description="Fig. 3.7: asynchronous NAF with 1, 2, 4 collector processes on the 7-DoF reacher "
+                    "(python -m papers.naf_icml16.async_naf plots it)"),
     "table_3_3": Experiment(
         name="table_3_3", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
         grids=_TABLE_3_3_GRIDS, metric=Metric("best_and_episodes_to_within", source="Table 3.3"),

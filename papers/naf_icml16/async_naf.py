@@ -1,0 +1,441 @@
+"""Asynchronous NAF (thesis 3.4; Gu et al. 2017a): N collectors feed one trainer.
+
+The thesis's robots "execute policies at 20 Hz, while the training thread simply updates the
+network continuously at approximately 100 Hz" (3.4.1), and more workers "significantly improve
+learning speed" (Fig. 3.7). The simulation analogue here:
+
+- ``workers`` collector processes (``multiprocessing``, spawn), each with its own task instance
+  (seed ``seed * 1000 + 17 k + 1``), its own NAF exploration noise (OU, its own key) and its own
+  copy of the policy, step their task at ``control_hz * time_scale`` steps per second of wall
+  time and send their transitions (chunks of ``send_every`` steps) through one
+  ``multiprocessing.Queue`` to the trainer;
+- the trainer (this process) moves arriving transitions into its replay buffer (one buffer shared
+  by all workers, ``common.replay``), runs NAF updates (Algorithm 1's inner step, ``chunk`` per
+  compiled call) at most ``update_hz * time_scale`` per second once ``learning_starts``
+  transitions are in, and every ``publish_every`` updates publishes the policy's parameters
+  (online network and batch-norm statistics, one flat float32 vector) into a
+  ``multiprocessing.shared_memory`` block with a version counter, which collectors copy before
+  their next step when the version changed;
+- every ``eval_every`` updates the trainer runs ``eval_episodes`` deterministic test episodes on
+  its own task instance (training pauses meanwhile, as the robots' "periodic policy evaluation",
+  3.4.2) and logs a row of metrics.csv;
+- a collector that dies is reported (progress line, the ``workers_alive`` column, status message)
+  and the trainer goes on with the others (and with what is already in the replay, if none is left).
+
+Throttling both sides to fixed rates keeps the thesis's ratio of data to updates (5 updates per
+collector step at one worker) independent of how fast this machine is, as long as it keeps up:
+the achieved rates are logged (``updates_per_s``, ``steps_per_s``); a trainer slower than its cap
+just updates less often per collected step. Run folders follow ``common.loop.run`` (config.json,
+meta.json, status.json, metrics.csv, checkpoints every ``checkpoint_every`` updates with the agent,
+the replay and the counters); a killed run resumes from its last checkpoint with fresh collectors
+(async runs are not bitwise reproducible: arrival order depends on timing).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from multiprocessing import shared_memory
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from common import runs, tasks
+from common.config import ConfigError, hp, replace, validate
+from common.loop import Carry, _action_map, _hms, _progress, _zeros, evaluate, open_run, scan_updates
+from common.replay import replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
+from papers.naf_icml16 import hparams
+from papers.naf_icml16.naf import NAF
+
+METRIC_NAMES = ("loss", "q_mean", "v_mean", "log_l_diag_max")
+COLUMNS = ("updates", "env_steps", "episodes", "wall_time", "train_time", "eval_return", "eval_return_std",
+           "eval_final_distance", *METRIC_NAMES, "workers_alive", "updates_per_s", "steps_per_s", "param_version")
+
+
+@dataclass(frozen=True)
+class AsyncConfig:
+    """Asynchronous NAF's settings (3.4); the agent is a :class:`NAFConfig`."""
+
+    workers: int = hp(1, lo=1, hi=64)  # collectors; Fig. 3.7: 1, 2, 4
+    task: str = "reacher7dof"  # 3.4.1's 7-DoF random-target reaching (the chapter-5 arm, common.tasks)
+    control_hz: float = hp(20.0, lo=0.0, lo_open=True)  # 3.4.1: "Robots execute policies at 20 Hz"
+    update_hz: float = hp(100.0, lo=0.0, lo_open=True)  # 3.4.1: "updates the network continuously at approximately 100 Hz"
+    time_scale: float = hp(2.5, lo=0.0, lo_open=True)  # ours: simulated time runs this much faster than the robots'
+    publish_every: int = hp(100, lo=1)  # updates between parameter publications; thesis silent, ours (1 s of robot time)
+    send_every: int = hp(10, lo=1)  # collector steps per message to the trainer (ours; 0.5 s of robot time)
+    chunk: int = hp(10, lo=1)  # updates per compiled call (ours: amortizes the call, 0.1 s of robot time)
+    total_updates: int = hp(30_000, lo=1)
+    learning_starts: int = hp(1_000, lo=1)  # transitions before the first update (the chapter-3 loop's local value)
+    replay_capacity: int = hp(200_000, lo=1)
+    eval_every: int = hp(1_000, lo=1)  # updates between test rows
+    eval_episodes: int = hp(10, lo=1)
+    checkpoint_every: int = hp(10_000, lo=1)  # updates
+    progress_every_s: float = hp(30.0, lo=0.0)
+
+    def __post_init__(self):
+        validate(self)
+        known = tasks.names()
+        if self.task not in known:
+            raise ConfigError(f"AsyncConfig.task {self.task!r} is not a registered task; known: {known}")
+
+
+def obs_fn(obs) -> np.ndarray:
+    """The network input: the 7-DoF reacher's 17-D observation plus the target's xyz (20-D, as the ICRA
+    2017 simulated reaching state, REFERENCE.md: "7 joint angles, their velocities, end-effector position
+    and target position"); other tasks: ``common.loop.flat_obs``."""
+    if isinstance(obs, dict):
+        return np.concatenate([obs["observation"], obs["desired_goal"][-3:]]).astype(np.float32)
+    return np.asarray(obs, np.float32)
+
+
+def _dims(task: str) -> tuple[int, int]:
+    env = tasks.make(task, seed=0)
+    dims = obs_fn(env.reset(seed=0)[0]).shape[0], int(np.prod(env.action_space.shape))
+    env.close()
+    return dims
+
+
+def _policy_tree(state):
+    return state.params, state.stats  # what a collector needs to act (the rest is the trainer's)
+
+
+# ----------------------------------------------------------------------------------------------
+# Collector process
+# ----------------------------------------------------------------------------------------------
+
+
+def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str, n_params: int, lock, version,
+                   out_queue, stop) -> None:
+    """One worker: act with the latest published policy plus its own noise, send transitions, keep its rate."""
+    out_queue.cancel_join_thread()  # exit without waiting for the trainer to read everything
+    c = AsyncConfig(**cfg)
+    agent = NAF(hparams.NAFConfig(**agent_cfg), *_dims(c.task))
+    state = agent.init(jax.random.PRNGKey(seed))
+    _, unravel = ravel_pytree(_policy_tree(state))
+    act = jax.jit(agent.act, static_argnames=("explore",))
+    shm = shared_memory.SharedMemory(name=shm_name)
+    try:
+        published = np.ndarray((n_params,), np.float32, buffer=shm.buf)
+        env = tasks.make(c.task, seed=seed)
+        to_env = _action_map(env.action_space)
+        period = 1.0 / (c.control_hz * c.time_scale)
+        seen, rows, next_t = -1, [], time.perf_counter()
+        obs, _ = env.reset(seed=seed)
+        state = agent.episode_start(state)
+        while not stop.is_set():
+            if version.value != seen:
+                with lock:
+                    seen, flat = version.value, published.copy()
+                params, stats = unravel(jnp.asarray(flat))
+                state = state._replace(params=params, stats=stats)
+            o = obs_fn(obs)
+            state, a = act(state, o, explore=True)
+            a = np.asarray(a)
+            obs, r, term, trunc, _ = env.step(to_env(a))
+            rows.append((o, a, np.float32(r), obs_fn(obs), np.float32(term), np.float32(trunc)))
+            if term or trunc:
+                obs, _ = env.reset()
+                state = agent.episode_start(state)
+            if len(rows) >= c.send_every or term or trunc:
+                fields = [np.stack(x) for x in zip(*rows)]
+                out_queue.put({"worker": k, "version": seen, "episodes": int(term or trunc),
+                               **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields))})
+                rows = []
+            next_t += period
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+    finally:
+        shm.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# Trainer
+# ----------------------------------------------------------------------------------------------
+
+
+def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Path, seed: int,
+              record: Mapping[str, Any] | None = None, resume: bool = False, name: str = "",
+              meta: dict | None = None, on_update=None) -> dict:
+    """Train NAF with ``cfg.workers`` asynchronous collectors into ``run_dir``; returns the last metrics row.
+
+    ``on_update(updates, processes)`` is called after every compiled update call (tests use it to kill a
+    collector mid-run)."""
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    record = {**(record or {}), "agent": agent_cfg, "async": asdict(cfg), "seed": seed}
+    finished = open_run(run_dir, record, resume, meta)
+    if finished is not None:
+        return finished
+    obs_dim, act_dim = _dims(cfg.task)
+    agent = NAF(agent_cfg, obs_dim, act_dim)
+    greedy = jax.jit(lambda st, o: agent.act(st, o, False)[1])
+
+    def updates(c: Carry, rb, n: int):
+        c = scan_updates(agent, METRIC_NAMES, c, rb, n)
+        return c, c.healthy
+
+    update = jax.jit(updates, static_argnames=("n",), donate_argnums=0)
+    add = jax.jit(replay_add_batch, donate_argnums=0)
+    carry = Carry(agent.init(jax.random.PRNGKey(seed)), None, jax.random.PRNGKey(seed + 1), jnp.array(True),
+                  _zeros(METRIC_NAMES), _zeros(METRIC_NAMES))
+    replay = replay_init(transition_spec(obs_dim, act_dim), cfg.replay_capacity)
+    host = {"updates": 0, "env_steps": 0, "episodes": 0, "wall_time": 0.0, "eval_time": 0.0, "restarts": 0,
+            "dead": [], "eval_index": 0, "steps_by_worker": [0] * cfg.workers}
+    log = runs.MetricsLog(run_dir / "metrics.csv", COLUMNS)
+    if runs.list_checkpoints(ckpt_dir):
+        arrays, info = runs.latest_checkpoint(ckpt_dir)
+        agent_state = runs.unflatten_like(jax.device_get(carry.agent), {k[6:]: v for k, v in arrays.items()
+                                                                        if k.startswith("agent/")})
+        carry = carry._replace(agent=jax.tree_util.tree_map(jnp.asarray, agent_state), key=jnp.asarray(arrays["key"]))
+        replay = replay_from_host(replay, {k[7:]: v for k, v in arrays.items() if k.startswith("replay/")})
+        host = {**info["host"], "restarts": info["host"]["restarts"] + 1}
+        log.load()
+        log.rows = [r for r in log.rows if int(float(r["updates"])) <= host["updates"]]
+        _progress(name, f"resumed at update {host['updates']} ({host['env_steps']} env steps)")
+    flat, _ = ravel_pytree(_policy_tree(carry.agent))
+    n_params = int(flat.size)
+    eval_env = tasks.make(cfg.task, seed=seed + 1_000_003)
+    to_env = _action_map(eval_env.action_space)
+    pad = cfg.send_every
+
+    ctx = mp.get_context("spawn")
+    shm = shared_memory.SharedMemory(create=True, size=4 * n_params)
+    published = np.ndarray((n_params,), np.float32, buffer=shm.buf)
+    lock, version, stop, q = ctx.Lock(), ctx.Value("q", 0), ctx.Event(), ctx.Queue()
+    procs: list = []
+
+    def publish():
+        with lock:
+            published[:] = np.asarray(ravel_pytree(_policy_tree(carry.agent))[0])
+            version.value += 1
+
+    publish()
+    # Compile the trainer's calls before the collectors start (a cold trainer would let them run ahead).
+    jax.block_until_ready(update(jax.tree_util.tree_map(jnp.copy, carry), replay, n=cfg.chunk))
+    greedy(carry.agent, jnp.zeros((obs_dim,), jnp.float32))
+    old_flags = os.environ.get("XLA_FLAGS")
+    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"  # light collectors
+    try:
+        for k in range(cfg.workers):
+            wseed = seed * 1000 + 17 * k + 1 + 7919 * host["restarts"]
+            p = ctx.Process(target=collector_main, name=f"collector-{k}", daemon=True,
+                            args=(k, asdict(agent_cfg), asdict(cfg), wseed, shm.name, n_params, lock, version, q, stop))
+            p.start()
+            procs.append(p)
+    finally:
+        if old_flags is None:
+            os.environ.pop("XLA_FLAGS", None)
+        else:
+            os.environ["XLA_FLAGS"] = old_flags
+
+    t0 = time.perf_counter() - host["wall_time"]
+    t_train0, u_train0 = None, host["updates"]
+    last_print = last_row_t = time.perf_counter()
+    last_row = (host["updates"], host["env_steps"])
+    next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
+    next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    def log_row(carry: Carry) -> Carry:
+        """Test the greedy policy (training pauses), append a metrics row."""
+        nonlocal last_row, last_row_t
+        te = time.perf_counter()
+        rets, dists = evaluate(eval_env, greedy, carry.agent, cfg.eval_episodes,
+                               seed + 7919 * (host["eval_index"] + 1), to_env, obs_fn)
+        host["eval_time"] += time.perf_counter() - te
+        now = time.perf_counter()
+        msum, mcount = jax.device_get((carry.msum, carry.mcount))
+        du, ds, dt = host["updates"] - last_row[0], host["env_steps"] - last_row[1], max(now - last_row_t, 1e-9)
+        log.append({"updates": host["updates"], "env_steps": host["env_steps"], "episodes": host["episodes"],
+                    "wall_time": round(now - t0, 3), "train_time": round(now - t0 - host["eval_time"], 3),
+                    "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
+                    "eval_final_distance": float(np.mean(dists)) if dists is not None else None,
+                    **{m: (float(msum[m] / mcount[m]) if mcount[m] > 0 else None) for m in METRIC_NAMES},
+                    "workers_alive": sum(p.exitcode is None for p in procs),
+                    "updates_per_s": round(du / dt, 2), "steps_per_s": round(ds / dt, 2),
+                    "param_version": int(version.value)})
+        carry = carry._replace(msum=_zeros(METRIC_NAMES), mcount=_zeros(METRIC_NAMES))
+        last_row, last_row_t = (host["updates"], host["env_steps"]), now
+        host["eval_index"] += 1
+        _progress(name, f"update {host['updates']}: eval return {log.rows[-1]['eval_return']} "
+                  f"({host['env_steps']} env steps, {log.rows[-1]['workers_alive']} collectors)")
+        return carry
+
+    try:
+        while host["updates"] < cfg.total_updates:
+            while True:  # drain the queue
+                try:
+                    msg = q.get_nowait()
+                except queue_mod.Empty:
+                    break
+                n = len(msg["reward"])
+                items = {f: np.zeros((pad, *np.shape(msg[f])[1:]), np.float32) for f in replay.data}
+                for f in replay.data:
+                    items[f][:n] = msg[f]
+                replay = add(replay, items, (np.arange(pad) < n).astype(np.float32))
+                host["env_steps"] += n
+                host["episodes"] += msg["episodes"]
+                host["steps_by_worker"][msg["worker"]] += n
+            for k, p in enumerate(procs):
+                if p.exitcode is not None and k not in host["dead"]:
+                    host["dead"].append(k)
+                    alive = sum(pp.exitcode is None for pp in procs)
+                    msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
+                           f"training goes on with {alive} collector(s)")
+                    _progress(name, msg)
+                    runs.write_status(run_dir, "running", msg)
+            if host["env_steps"] < cfg.learning_starts:
+                if all(p.exitcode is not None for p in procs) and q.empty():
+                    msg = (f"every collector died before learning_starts = {cfg.learning_starts} transitions arrived "
+                           f"({host['env_steps']}); exit codes {[p.exitcode for p in procs]}")
+                    runs.write_status(run_dir, "failed", msg)
+                    raise RuntimeError(msg)
+                time.sleep(0.005)
+                continue
+            if t_train0 is None:
+                t_train0, u_train0 = time.perf_counter(), host["updates"]
+                if host["updates"] == 0:
+                    carry = log_row(carry)  # the untrained policy
+            wait = t_train0 + (host["updates"] - u_train0) / (cfg.update_hz * cfg.time_scale) - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            n = min(cfg.chunk, cfg.total_updates - host["updates"])
+            carry, healthy = update(carry, replay, n=n)
+            host["updates"] += n
+            if not bool(healthy):
+                msg = f"non-finite NAF losses at update {host['updates']}; the last good checkpoint in {ckpt_dir} is kept"
+                runs.write_status(run_dir, "diverged", msg)
+                raise FloatingPointError(msg)
+            if on_update is not None:
+                on_update(host["updates"], procs)
+            if host["updates"] % cfg.publish_every < n:
+                publish()
+            if host["updates"] >= next_eval or host["updates"] == cfg.total_updates:
+                carry = log_row(carry)
+                next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
+            if host["updates"] >= next_ckpt:
+                next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                _save(ckpt_dir, carry, replay, host, t0)
+            if cfg.progress_every_s and time.perf_counter() - last_print > cfg.progress_every_s:
+                last_print = time.perf_counter()
+                rate = (host["updates"] - u_train0) / max(last_print - t_train0, 1e-9)
+                _progress(name, f"update {host['updates']}/{cfg.total_updates}, {host['env_steps']} env steps, "
+                          f"{rate:.0f} updates/s, ETA {_hms((cfg.total_updates - host['updates']) / max(rate, 1e-9))}")
+    finally:
+        stop.set()
+        for p in procs:
+            p.join(timeout=10)
+            if p.exitcode is None:
+                p.terminate()
+                p.join(timeout=5)
+        q.close()
+        shm.close()
+        shm.unlink()
+    mans = runs.list_checkpoints(ckpt_dir)
+    if not mans or runs.read_json(mans[-1])["step"] != host["updates"]:
+        _save(ckpt_dir, carry, replay, host, t0)
+    dead = f"collectors that died: {host['dead']}" if host["dead"] else ""
+    runs.write_status(run_dir, "done", dead)
+    runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0, dead_collectors=host["dead"],
+                     steps_by_worker=host["steps_by_worker"])
+    return log.rows[-1] if log.rows else {}
+
+
+def _save(ckpt_dir: Path, carry: Carry, replay, host: dict, t0: float) -> None:
+    agent = jax.device_get(carry.agent)
+    arrays = {**{f"agent/{k}": v for k, v in runs.flatten_tree(agent).items()},
+              **{f"replay/{k}": v for k, v in replay_to_host(replay).items()}, "key": np.asarray(carry.key)}
+    runs.save_checkpoint(ckpt_dir, host["updates"], arrays, {"host": {**host, "wall_time": time.perf_counter() - t0}})
+
+
+# ----------------------------------------------------------------------------------------------
+# Fig. 3.7: the sweep's cells and the figure
+# ----------------------------------------------------------------------------------------------
+
+
+def workers_of(method: str) -> int:
+    """``w<N>`` -> N (the fig_3_7 grid's method names)."""
+    if not (method.startswith("w") and method[1:].isdigit() and int(method[1:]) >= 1):
+        raise ConfigError(f"async NAF method {method!r} must be 'w<workers>', e.g. w1, w2, w4")
+    return int(method[1:])
+
+
+def run_cell(cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """The sweep's entry point for fig_3_7 cells; overrides ``agent.<field>`` and ``async.<field>``."""
+    over = dict(cell.overrides_dict)
+    bad = [k for k in over if not k.startswith(("agent.", "async."))]
+    if bad:
+        raise ConfigError(f"fig_3_7 overrides {bad} must be 'agent.<field>' or 'async.<field>'")
+    agent = hparams.naf_config("naf", **{k[6:]: v for k, v in over.items() if k.startswith("agent.")})
+    cfg = replace(AsyncConfig(), {"task": cell.task, "workers": workers_of(cell.method),
+                                  **{k[6:]: v for k, v in over.items() if k.startswith("async.")}})
+    run_async(agent, cfg, run_dir, cell.seed, {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
+              resume=resume, name=f"{cell.task}/{cell.method}/seed{cell.seed}",
+              meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget} --workers 1"})
+
+
+def _done_runs(root: Path, budget: str) -> dict[int, list[dict]]:
+    """workers -> metrics (``runs.read_metrics``) of the done fig_3_7 runs of ``budget`` under ``root``."""
+    from papers.naf_icml16.experiments import EXPERIMENTS
+
+    by_w: dict[int, list] = {}
+    for cell in EXPERIMENTS["fig_3_7"].cells(budget):
+        d = cell.run_dir(root)
+        status = runs.read_status(d) if d.exists() else None
+        if status is not None and status.get("state") == "done":
+            by_w.setdefault(workers_of(cell.method), []).append(runs.read_metrics(d / "metrics.csv"))
+    return dict(sorted(by_w.items()))
+
+
+def report(root: str | Path = "runs", budget: str = "local", out: str | Path = "papers/naf_icml16/results") -> Path:
+    """Fig. 3.7's two panels (test return against updates and against wall time; mean over seeds, shaded
+    range) as ``fig_3_7.png``, and ``fig_3_7.csv``: per worker count the seeds, the env steps collected, and
+    the test return (mean +- std over seeds) after 1/3, 2/3 and all of the updates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root, out = Path(root), Path(out)
+    by_w = _done_runs(root, budget)
+    if not by_w:
+        raise FileNotFoundError(f"no done fig_3_7 runs of budget {budget!r} under {root}")
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    rows = ["workers,seeds,env_steps,updates,return_at_third,return_at_two_thirds,return_final"]
+    for w, ms in by_w.items():
+        u = ms[0]["updates"]  # every run of a budget logs at the same updates
+        ys = np.stack([m["eval_return"][: len(u)] for m in ms])
+        for ax, x in ((axes[0], u), (axes[1], np.mean([m["wall_time"][: len(u)] for m in ms], 0))):
+            ax.plot(x, ys.mean(0), label=f"{w} worker{'s' if w > 1 else ''}")
+            ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
+        n = len(u) - 1
+        cols = [f"{ys[:, i].mean():.2f} +- {ys[:, i].std():.2f}" for i in (round(n / 3), round(2 * n / 3), n)]
+        steps = np.mean([m["env_steps"][-1] for m in ms])
+        rows.append(f"{w},{len(ms)},{steps:.0f},{int(u[-1])},{','.join(cols)}")
+    for ax, label in ((axes[0], "parameter updates"), (axes[1], "wall time (s, seed mean)")):
+        ax.set_xlabel(label)
+        ax.set_ylabel("test return")
+        ax.legend()
+    fig.suptitle(f"Fig. 3.7 analogue: asynchronous NAF on the 7-DoF reacher ({budget} budget)")
+    fig.tight_layout()
+    runs.save_png(fig, out / "fig_3_7.png")
+    runs.atomic_write_text(out / "fig_3_7.csv", "\n".join(rows) + "\n")
+    return out / "fig_3_7.png"
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m papers.naf_icml16.async_naf",
+                                 description="Fig. 3.7 (asynchronous NAF): plot and summarize the done fig_3_7 runs")
+    ap.add_argument("--runs-root", default="runs")
+    ap.add_argument("--budget", default="local", choices=("smoke", "local", "paper"))
+    ap.add_argument("--out", default="papers/naf_icml16/results")
+    a = ap.parse_args()
+    print(report(a.runs_root, a.budget, a.out))

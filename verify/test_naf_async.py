@@ -1,0 +1,81 @@
+"""Asynchronous NAF (thesis 3.4, papers/naf_icml16/async_naf.py): collectors feed one trainer.
+
+Real processes, real MuJoCo tasks: every worker contributes transitions, the trainer survives a
+collector killed mid-run and reports it, a run resumes from its checkpoint, bad settings are
+named, and the asynchronously trained policy gets better on cartpole.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from common import runs
+from common.config import ConfigError
+from papers.naf_icml16 import hparams
+from papers.naf_icml16.async_naf import AsyncConfig, run_async
+
+FAST = dict(time_scale=50.0, learning_starts=300, eval_episodes=2, progress_every_s=0.0, chunk=10)
+
+
+def _metrics(d):
+    return runs.read_metrics(d / "metrics.csv")
+
+
+def test_two_collectors_feed_the_trainer_and_a_killed_one_is_reported(tmp_path):
+    killed = {}
+
+    def kill_first(updates, procs):
+        if updates > 300 and not killed:  # after the row of update 300
+            procs[0].kill()
+            procs[0].join(timeout=10)
+            killed["at"] = updates
+
+    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=900, eval_every=300, **FAST)
+    run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0, on_update=kill_first)
+    status = runs.read_status(tmp_path)
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert status["state"] == "done" and "[0]" in status["message"], status
+    assert meta["dead_collectors"] == [0] and all(n > 0 for n in meta["steps_by_worker"]), meta
+    m = _metrics(tmp_path)
+    assert list(m["updates"]) == [0, 300, 600, 900]  # update 0: the untrained policy
+    assert m["workers_alive"][0] == 2 and m["workers_alive"][-1] == 1
+    assert m["env_steps"][-1] > m["env_steps"][1]  # the surviving worker kept sending
+    assert np.all(np.isfinite(m["eval_return"]))
+
+
+def test_resume_after_a_crash_continues_from_the_checkpoint(tmp_path):
+    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=600, eval_every=200, checkpoint_every=200, **FAST)
+
+    def crash(updates, procs):
+        if updates >= 300:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0, on_update=crash)
+    assert runs.read_json(runs.list_checkpoints(tmp_path / "checkpoints")[-1])["step"] == 200
+    run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0, resume=True)
+    m = _metrics(tmp_path)
+    assert list(m["updates"]) == [0, 200, 400, 600] and runs.read_status(tmp_path)["state"] == "done"
+
+
+def test_async_naf_learns_cartpole(tmp_path):
+    # One worker at 80 steps/s and the trainer capped at 400 updates/s (the thesis's 20 Hz / 100 Hz x 4):
+    # 5 updates per collected step while the trainer keeps up, as in the synchronous test_naf_train
+    # (15,000 updates, 3,000 steps).
+    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=16_000, eval_every=4_000, time_scale=4.0,
+                      learning_starts=1_000, eval_episodes=5, progress_every_s=0.0)
+    run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0)
+    m = _metrics(tmp_path)
+    # First row: the untrained policy (a uniform-random agent scores -2.15, Table 3.2: -2.1).
+    assert m["updates"][0] == 0 and m["eval_return"][-2:].max() > m["eval_return"][0] + 0.4, (
+        m["eval_return"], m["updates_per_s"])
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ConfigError, match="reacher7dof"):
+        AsyncConfig(task="no_such_task")
+    with pytest.raises(ConfigError, match="workers"):
+        AsyncConfig(workers=0)
