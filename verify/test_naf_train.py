@@ -60,6 +60,8 @@ def test_naf_p_runs_through_the_loop(tmp_path):
     (["--method", "nafx"], "unknown method 'nafx'; known: ['naf', 'naf_p', 'ddpg']"),
     (["--task", "HalfCheetah-v5"], "unknown chapter-3 task 'HalfCheetah-v5'"),
     (["--experiment", "table_9"], "unknown experiment 'table_9'"),
+    (["--method", "imr-gp"], "an Algorithm 2 method '<label>-<model>'"),
+    (["--task", "reacher_single", "--method", "naf"], "is for the Algorithm 2 methods"),
 ])
 def test_train_cli_bad_input(tmp_path, args, needle):
     r = subprocess.run([sys.executable, "papers/naf_icml16/train.py", "--runs-root", str(tmp_path), *args],
@@ -105,3 +107,46 @@ def test_stability_table_final_and_worst_late(tmp_path):
     # final: mean(-0.4, -0.6) = -0.5, sample std 0.141; worst of the last 5: mean(-0.9, -3.0) = -1.95
     assert row == ["| peg | naf | 2 | -0.5 ± 0.141 [-0.6, -0.4] | -1.95 ± 1.48 [-3, -0.9] |"], out
     assert "ddpg" not in out
+
+
+def test_train_cli_runs_algorithm_2_on_the_single_target_reacher(tmp_path):
+    """``--method imr-tvlg --task reacher_single``: Algorithm 2 with fitted TVLG imagination, NAF with batch norm."""
+    r = subprocess.run([sys.executable, "papers/naf_icml16/train.py", "--runs-root", str(tmp_path), "--task",
+                        "reacher_single", "--method", "imr-tvlg", "--budget", "smoke", "--mb.rollout-length", "3"],
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "naf_icml16" / "single" / "reacher_single" / "imr-tvlg" / "seed0"
+    cfg = runs.read_json(d / "config.json")
+    assert cfg["task"] == "reacher" and cfg["task_kwargs"] == {"single_target": True}
+    assert cfg["mb"]["model"] == "tvlg" and cfg["mb"]["rollout_length"] == 3 and cfg["agent"]["batch_norm"] is True
+    m = runs.read_metrics(d / "metrics.csv")
+    assert m["fictional_updates"][-1] > 0 and (d / "curve.png").exists()
+
+
+def test_algorithm_2_and_async_grids():
+    from common.config import ConfigError
+    from papers.naf_icml16.async_naf import workers_of
+    from papers.naf_icml16.experiments import EXPERIMENTS, TABLE_3_3_NUMBERS, base_task, mb_method
+
+    assert mb_method("naf") == ("naf_mb", "true") and mb_method("imr_ilqg_0.5-tvlg") == ("imr_ilqg_0.5", "tvlg")
+    with pytest.raises(ConfigError, match="unknown Algorithm 2 method"):
+        mb_method("imr-gp")
+    assert base_task("reacher_single") == ("reacher", {"single_target": True}) and base_task("peg") == ("peg", {})
+    # Table 3.3: 3 domains x 5 columns; ImR,1 on reacher: -0.548 after 90 episodes
+    assert len(TABLE_3_3_NUMBERS) == 15
+    assert TABLE_3_3_NUMBERS[("reacher", "imr_ilqg_1-true")] == {"best_return": -0.548, "episodes_to_within": 90}
+    assert TABLE_3_3_NUMBERS[("canada2d", "imr_ilqg_0.5-true")] == {"best_return": -5.88, "episodes_to_within": 140}
+    paper = EXPERIMENTS["table_3_3"].cells("paper")
+    assert {c.task for c in paper} == {"reacher", "canada2d", "cheetah"} and len(paper) == 75
+    assert all(c.overrides_dict.get("mb.ilqg_replan_every") == 10 for c in paper if "ilqg" in c.method)  # MPC
+    local = EXPERIMENTS["fig_3_4"].cells("local")
+    eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
+    assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-nn": 60} and len(local) == 12
+    f34 = EXPERIMENTS["fig_3_4"].cells("paper")
+    assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
+    assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}
+    f37 = EXPERIMENTS["fig_3_7"].cells("local")
+    assert sorted({workers_of(c.method) for c in f37}) == [1, 2, 4] and len(f37) == 9
+    assert all(c.overrides_dict["async.time_scale"] == 1.0 for c in f37)  # the robots' 20 Hz / 100 Hz
+    with pytest.raises(ConfigError, match="w<workers>"):
+        workers_of("w0")

@@ -99,18 +99,26 @@ def mb_method(name: str) -> tuple[str, str]:
     return label, model
 
 
-def run_mb_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """The sweep's entry point for Algorithm 2 cells (fig_3_4, table_3_3); overrides ``agent.*``, ``mb.*``, ``loop.*``."""
+def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any], mb_overrides: Mapping[str, Any],
+               loop_cfg: LoopConfig, run_dir: str | Path, resume: bool, record: Mapping[str, Any],
+               meta: dict | None = None) -> dict:
+    """One Algorithm 2 run: ``task`` a Table 3.1 domain or a :data:`TASK_VARIANTS` name, ``method`` as :func:`mb_method`."""
     from papers.naf_icml16.mb_loop import run_mb
 
+    label, model = mb_method(method)
+    base, task_kwargs = base_task(task)
+    return run_mb(base, seed, label, model, agent_overrides, mb_overrides, loop_cfg, run_dir, resume,
+                  {**record, "grid_task": task}, meta=meta, task_kwargs=task_kwargs)
+
+
+def run_mb_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """The sweep's entry point for Algorithm 2 cells (fig_3_4, table_3_3); overrides ``agent.*``, ``mb.*``, ``loop.*``."""
     over = dict(cell.overrides_dict)
     mb = {k[3:]: v for k, v in over.items() if k.startswith("mb.")}
     _, agent, loop = split_overrides({k: v for k, v in over.items() if not k.startswith("mb.")})
-    label, model = mb_method(cell.method)
-    task, task_kwargs = base_task(cell.task)
-    run_mb(task, cell.seed, label, model, agent, mb, replace(LoopConfig(), loop), run_dir, resume,
-           {"paper": cell.paper, "experiment": cell.experiment, "budget": budget, "grid_task": cell.task},
-           meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"}, task_kwargs=task_kwargs)
+    run_mb_one(cell.task, cell.seed, cell.method, agent, mb, replace(LoopConfig(), loop), run_dir, resume,
+               {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
+               meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"})
 
 
 def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:

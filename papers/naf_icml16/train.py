@@ -3,11 +3,16 @@
     python papers/naf_icml16/train.py --task reacher --method naf              # one run, local budget
     python papers/naf_icml16/train.py --task canada2d --method naf_p --budget paper --seed 3
     python papers/naf_icml16/train.py --task peg --method ddpg --ddpg.critic-lr 1e-4
+    python papers/naf_icml16/train.py --task reacher_single --method imr-tvlg    # Algorithm 2, fitted TVLG
     python papers/naf_icml16/train.py --experiment table_3_2 --budget local --workers 2
     python -m common.report table_3_2 --out papers/naf_icml16/results      # tables and plots
 
 Methods: ``naf`` (Algorithm 1), ``naf_p`` (NAF with precision-term exploration, 3.1.1) and
-``ddpg`` (the comparison, preset ``ch3``). A run writes its folder
+``ddpg`` (the comparison, preset ``ch3``); Algorithm 2 (3.2) as ``<label>-<model>``: labels
+``naf_mb`` (NAF alone with the model-based hyperparameters), ``ilqg_0.5``, ``imr``,
+``imr_ilqg_0.5``, ``imr_ilqg_1``, models ``true``, ``tvlg``, ``nn`` (e.g. ``imr-tvlg``; its
+settings are ``--mb.*``, NAF's ``--naf.*`` with batch norm on). Tasks: the ten Table 3.1
+domains and 3.3.3's single-target variants ``reacher_single``, ``gripper_single``. A run writes its folder
 ``runs/naf_icml16/single/<task>/<method>/seed<k>`` (config, metrics.csv, checkpoints,
 curve.png) and resumes with ``--resume``. The budget sets the loop (env steps, evaluation every
 10 episodes); ``--naf.*``, ``--ddpg.*`` and ``--loop.*`` override single fields.
@@ -31,8 +36,9 @@ from common.loop import DivergedError, LoopConfig, RunExistsError
 from common.report import best_and_episodes_to_within
 from common.train import plot_curve
 from papers.naf_icml16 import hparams
-from papers.naf_icml16.experiments import EXPERIMENTS, loop_overrides, run_one
+from papers.naf_icml16.experiments import EXPERIMENTS, TASK_VARIANTS, loop_overrides, mb_method, run_mb_one, run_one
 from papers.naf_icml16.hparams import NAFConfig
+from papers.naf_icml16.mb_loop import MBNAFConfig, mb_agent_config, mb_config
 
 PROG = "python papers/naf_icml16/train.py"
 SINGLE_RUN_EXPERIMENT = "single"  # one-cell runs: runs/naf_icml16/single/<task>/<method>/seed<k>
@@ -43,7 +49,7 @@ class Args:
     task: str = "reacher"
     """One of the ten Table 3.1 domains (python -m common.tasks list)."""
     method: str = "naf"
-    """naf, naf_p or ddpg."""
+    """naf, naf_p, ddpg, or an Algorithm 2 method <label>-<model> (e.g. imr-tvlg, ilqg_0.5-true)."""
     seed: int = 0
     """Seed of the run (network init, exploration, environment)."""
     budget: str = "local"
@@ -58,6 +64,8 @@ class Args:
     """Continue the run in its folder from its last checkpoint."""
     naf: NAFConfig = NAFConfig()
     ddpg: DDPGConfig = DDPGConfig()
+    mb: MBNAFConfig = MBNAFConfig()
+    """Algorithm 2's settings (only for the <label>-<model> methods)."""
     loop: LoopConfig = LoopConfig()
 
 
@@ -67,15 +75,24 @@ def _defaults(argv: list[str]) -> Args:
     for name in ("method", "task", "budget"):
         pre.add_argument(f"--{name}", default=getattr(Args, name))
     known, _ = pre.parse_known_args(argv)
+    mb = None
     if known.method not in hparams.METHODS:
-        raise ConfigError(f"unknown method {known.method!r}; known: {list(hparams.METHODS)}")
-    if known.task not in tasks.names(3):
-        raise ConfigError(f"unknown chapter-3 task {known.task!r}; known: {tasks.names(3)}")
+        try:
+            label, model = mb_method(known.method)
+        except ConfigError:
+            raise ConfigError(f"unknown method {known.method!r}; known: {list(hparams.METHODS)} or an Algorithm 2 "
+                              f"method '<label>-<model>' (e.g. imr-tvlg)") from None
+        mb = mb_config(label, TASK_VARIANTS.get(known.task, (known.task,))[0], model=model)
+    if known.task not in tasks.names(3) and known.task not in TASK_VARIANTS:
+        raise ConfigError(f"unknown chapter-3 task {known.task!r}; known: {tasks.names(3) + list(TASK_VARIANTS)}")
+    if known.task in TASK_VARIANTS and mb is None:
+        raise ConfigError(f"task {known.task!r} (3.3.3's single-target variant) is for the Algorithm 2 methods "
+                          f"'<label>-<model>', e.g. naf_mb-true (NAF alone) or imr-tvlg; got {known.method!r}")
     _, _, loop = split_overrides(loop_overrides(known.budget, known.task))
-    naf = hparams.naf_config(known.method if known.method in hparams.NAF_METHODS else "naf")
+    naf = mb_agent_config() if mb else hparams.naf_config(known.method if known.method in hparams.NAF_METHODS else "naf")
     ddpg = ddpg_config(hparams.DDPG_PRESET, **hparams.ddpg_overrides(*hparams.default_point()))
     return Args(method=known.method, task=known.task, budget=known.budget, naf=naf, ddpg=ddpg,
-                loop=replace(LoopConfig(), loop))
+                mb=mb or MBNAFConfig(), loop=replace(LoopConfig(), loop))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,9 +107,14 @@ def main(argv: list[str] | None = None) -> int:
         cfg = args.ddpg if args.method == "ddpg" else args.naf
         over = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
         run_dir = runs.run_dir(args.runs_root, "naf_icml16", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-        row = run_one(args.task, args.seed, args.method, over, args.loop, run_dir, args.resume,
-                      {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
-                      meta={"command": f"{PROG} " + " ".join(argv)})
+        record = {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget}
+        meta = {"command": f"{PROG} " + " ".join(argv)}
+        if args.method in hparams.METHODS:
+            row = run_one(args.task, args.seed, args.method, over, args.loop, run_dir, args.resume, record, meta)
+        else:
+            mb = {f.name: getattr(args.mb, f.name) for f in dataclasses.fields(args.mb)}
+            mb.pop("model")  # set by the method name
+            row = run_mb_one(args.task, args.seed, args.method, over, mb, args.loop, run_dir, args.resume, record, meta)
     except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError, sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
