@@ -84,19 +84,24 @@ def base_task(name: str) -> tuple[str, dict]:
     return TASK_VARIANTS.get(name, (name, {}))
 
 
-def mb_method(name: str) -> tuple[str, str]:
-    """``(mb_loop.MB_METHODS label, model)`` of an Algorithm 2 cell's method: ``naf`` (NAF alone with the
-    model-based hyperparameters, Table 3.3's "-") or ``<label>-<model>``, e.g. ``imr-tvlg``, ``ilqg_0.5-true``."""
+def mb_method(name: str) -> tuple[str, str, dict]:
+    """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides)`` of an Algorithm 2 method name: ``naf``
+    (NAF alone with the model-based hyperparameters, Table 3.3's "-") or ``<label>-<model>[-off<N>]``, e.g.
+    ``imr-tvlg``, ``ilqg_0.5-true``, ``imr-tvlg-off20`` (imagination switched off after N episodes, 3.3.3)."""
     from papers.naf_icml16.imagination import MODELS
     from papers.naf_icml16.mb_loop import MB_METHODS
 
     if name == "naf":
-        return "naf_mb", "true"  # no model is used (rollout_length 0, no iLQG episodes)
-    label, _, model = name.rpartition("-")
-    if label not in MB_METHODS or model not in MODELS:
-        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>' with label in "
+        return "naf_mb", "true", {}  # no model is used (rollout_length 0, no iLQG episodes)
+    parts = name.split("-")
+    over = {}
+    if len(parts) == 3 and parts[2].startswith("off") and parts[2][3:].isdigit():
+        over = {"imagination_off_episode": int(parts[2][3:])}
+        parts = parts[:2]
+    if len(parts) != 2 or parts[0] not in MB_METHODS or parts[1] not in MODELS:
+        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>[-off<N>]' with label in "
                           f"{list(MB_METHODS)} and model in {list(MODELS)}")
-    return label, model
+    return parts[0], parts[1], over
 
 
 def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any], mb_overrides: Mapping[str, Any],
@@ -105,9 +110,9 @@ def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, 
     """One Algorithm 2 run: ``task`` a Table 3.1 domain or a :data:`TASK_VARIANTS` name, ``method`` as :func:`mb_method`."""
     from papers.naf_icml16.mb_loop import run_mb
 
-    label, model = mb_method(method)
+    label, model, over = mb_method(method)
     base, task_kwargs = base_task(task)
-    return run_mb(base, seed, label, model, agent_overrides, mb_overrides, loop_cfg, run_dir, resume,
+    return run_mb(base, seed, label, model, agent_overrides, {**over, **mb_overrides}, loop_cfg, run_dir, resume,
                   {**record, "grid_task": task}, meta=meta, task_kwargs=task_kwargs)
 
 
@@ -224,7 +229,9 @@ def _episodes(task: str, n: int) -> dict:
     return {"loop.total_steps": n * tasks.spec(base_task(task)[0]).horizon}
 
 
-_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-nn": 60}
+# "imr-tvlg-off20": imagination off after 20 episodes (3.3.3's switch-off; 20 is ours, chosen after the local
+# imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25).
+_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
     "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),

@@ -78,11 +78,11 @@ def _defaults(argv: list[str]) -> Args:
     mb = None
     if known.method not in hparams.METHODS:
         try:
-            label, model = mb_method(known.method)
+            label, model, over = mb_method(known.method)
         except ConfigError:
             raise ConfigError(f"unknown method {known.method!r}; known: {list(hparams.METHODS)} or an Algorithm 2 "
                               f"method '<label>-<model>' (e.g. imr-tvlg)") from None
-        mb = mb_config(label, TASK_VARIANTS.get(known.task, (known.task,))[0], model=model)
+        mb = mb_config(label, TASK_VARIANTS.get(known.task, (known.task,))[0], model=model, **over)
     if known.task not in tasks.names(3) and known.task not in TASK_VARIANTS:
         raise ConfigError(f"unknown chapter-3 task {known.task!r}; known: {tasks.names(3) + list(TASK_VARIANTS)}")
     if known.task in TASK_VARIANTS and mb is None:
