@@ -67,7 +67,7 @@ from common.replay import replay_init, transition_spec
 
 TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
-SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5", "ch4")
+SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5", "ch4", "ch3mb")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
 # machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
 CLEANRL_REF_SPS = (214.0, 240.0)
@@ -91,14 +91,15 @@ class Durations:
     ch5_steps: int = 500  # env steps timed: DDPG, TDM at the local budget, model-based
     ch5_preset_steps: int = 60  # env steps timed: TDM at the task preset
     ch4_iterations: int = 5  # section ch4: policy iterations of 5,000 steps per method (the first, compiling, is dropped)
+    ch3mb_steps: int = 300  # section ch3mb: env steps timed per Algorithm 2 variant, after imagination starts
 
 
 DEFAULT = Durations(loop_steps=3_000, learning_starts=1_000, rounds=7, scan_updates=32, chain=64,
                     task_seconds=0.8, mj_seconds=0.6, ch5_learning_starts=200, ch5_steps=500, ch5_preset_steps=60,
-                    ch4_iterations=5)
+                    ch4_iterations=5, ch3mb_steps=300)
 QUICK = Durations(loop_steps=500, learning_starts=1_000, rounds=3, scan_updates=8, chain=16,
                   task_seconds=0.2, mj_seconds=0.2, ch5_learning_starts=100, ch5_steps=100, ch5_preset_steps=20,
-                  ch4_iterations=3)
+                  ch4_iterations=3, ch3mb_steps=100)
 
 
 def _progress(msg: str) -> None:
@@ -633,6 +634,62 @@ def tasks_section(dur: Durations) -> dict:
 
 
 # ----------------------------------------------------------------------------- printing
+# ----------------------------------------------------------------------------- chapter 3, Algorithm 2
+CH3MB_VARIANTS = {"naf": ("naf_mb", "true"), "imr-true": ("imr", "true"), "imr-tvlg": ("imr", "tvlg")}
+
+
+def ch3mb_section(dur: Durations) -> dict:
+    """Algorithm 2's cost per env step on the single-target reacher (l = 10, I = 5, m = 64): plain NAF with
+    the model-based settings vs imagination under the true and the TVLG model, each timed over
+    ``dur.ch3mb_steps`` env steps once imagination runs (learning from step 500; ``B_old`` is full after the
+    first 5-episode window), one after the other in one process."""
+    from papers.naf_icml16.mb_loop import mb_agent_config, mb_config, run_mb_naf
+    from papers.naf_icml16.naf import NAF
+
+    start = 600  # learning (500) and imagination (B_old after 500 steps, the first event at 512) are on
+    total = start + dur.ch3mb_steps
+    loop = replace(LoopConfig(), {"total_steps": total, "learning_starts": 500, "eval_every": total, "eval_episodes": 1,
+                                  "checkpoint_every": total, "progress_every_s": 0.0})
+    out = {}
+    for name, (label, model) in CH3MB_VARIANTS.items():
+        times: list[float] = []
+
+        def make_env(s: int, times=times):
+            env = tasks.make("reacher", seed=s, single_target=True)
+            if s == 0:  # the training env: time stamp every step
+                step = env.step
+
+                def timed(a):
+                    r = step(a)
+                    times.append(time.perf_counter())
+                    return r
+                env.step = timed
+            return env
+
+        _progress(f"ch3mb {name}: {total} env steps ({dur.ch3mb_steps} timed)")
+        agent = NAF(mb_agent_config(), 15, 3)
+        with tempfile.TemporaryDirectory(prefix="bench_mb_") as d:
+            row = run_mb_naf(agent, make_env, mb_config(label, "reacher", model=model), loop, Path(d) / "run", 0, {})
+        ts = np.asarray(times)
+        window = ts[total - 1] - ts[start - 1]
+        out[name] = {"env_steps_per_s": dur.ch3mb_steps / window, "s_per_env_step": window / dur.ch3mb_steps,
+                     "updates_per_env_step": (int(row["real_updates"]) + int(row["fictional_updates"])) / (total - 500),
+                     "fictional_size": int(row["fictional_size"])}
+    return out
+
+
+def print_ch3mb(res: dict) -> None:
+    ms = list(res)
+    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    rows = [["env steps/s (imagination on)", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
+            ["ms per env step", *g(lambda r: f"{1e3 * r['s_per_env_step']:.0f}")],
+            ["NAF updates per env step (learning on)", *g(lambda r: f"{r['updates_per_env_step']:.1f}")]]
+    base = res["naf"]["env_steps_per_s"]
+    note = ", ".join(f"{m}: {base / res[m]['env_steps_per_s']:.1f}x plain NAF's time per step" for m in ms if m != "naf")
+    print(_table("7b. Chapter 3, Algorithm 2 on the single-target reacher (l = 10, I = 5)", ["", *ms], rows, note=note),
+          flush=True)
+
+
 def _table(title: str, header: list[str], rows: list[list[str]], note: str = "") -> str:
     cols = [header, *rows]
     widths = [max(len(r[i]) for r in cols) for i in range(len(header))]
@@ -807,6 +864,9 @@ def main(argv: list[str] | None = None) -> dict:
     if "ch4" in sections:
         out["ch4"] = ch4_section(dur)
         print_ch4(out["ch4"])
+    if "ch3mb" in sections:
+        out["ch3mb"] = ch3mb_section(dur)
+        print_ch3mb(out["ch3mb"])
 
     out["runtime_s"] = time.perf_counter() - t_start
     out["load_avg_1m_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
