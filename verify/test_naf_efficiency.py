@@ -30,7 +30,7 @@ def test_a_curve_three_times_faster_has_factor_three():
     # tau is crossed between grid points: the ratio of the first evaluations past it
     assert f["episodes_base"] / f["episodes_method"] == pytest.approx(f["factor"])
     assert 2.5 <= f["factor"] <= 3.5 and f["ci_low"] == f["ci_high"] == f["factor"]  # one seed each: no spread
-    assert math.isnan(f["factor_upper_bound"])
+    assert math.isnan(f["factor_upper_bound"]) and f["episodes_method_per_seed"] == f"{f['episodes_method']:g}"
 
 
 def test_seed_noise_gives_an_interval_around_the_factor():
@@ -45,7 +45,7 @@ def test_a_method_that_never_reaches_tau_gets_an_upper_bound():
     f = E.factor([_curve(1.0)], [_curve(0.2, n=12)])  # slower and shorter
     assert math.isnan(f["factor"]) and math.isnan(f["episodes_method"])
     assert f["factor_upper_bound"] == pytest.approx(f["episodes_base"] / 65.0)  # 60 episodes + one interval
-    assert f["boot_missed"] == f["n_boot"]
+    assert f["boot_missed"] == f["n_boot"] and f["episodes_method_per_seed"] == "-"
 
 
 def test_curves_of_different_grids_are_refused():

@@ -12,6 +12,9 @@ improvement), so that the threshold is one that plain NAF does reach. The 95% in
 percentile bootstrap over seeds (seeds of each method resampled with replacement, ``tau`` kept); a
 resample in which the method's mean curve never reaches ``tau`` within its budget counts as a factor
 of ``E_base / (budget + eval interval)``, an upper bound, and the number of such resamples is reported.
+Beside it, each seed's own first episode at ``tau`` (``episodes_*_per_seed``, ``-`` if never): a
+method whose seeds peak at different times (or fall back, as a diverging Q-function does) can reach
+``tau`` in every seed while its mean curve never does.
 
     python -m papers.naf_icml16.efficiency fig_3_4 --budget local --out papers/naf_icml16/results
 """
@@ -75,7 +78,12 @@ def factor(base: Sequence[tuple[np.ndarray, np.ndarray]], method: Sequence[tuple
             em = cap
         boot.append(eb / em)
     lo, hi = (np.percentile(boot, [2.5, 97.5]) if boot else (math.nan, math.nan))
+    def per_seed(curves):
+        hits = [episodes_to(np.asarray(e, float), np.asarray(r, float), tau) for e, r in curves]
+        return ";".join("-" if math.isnan(x) else f"{x:g}" for x in hits)
+
     return {"tau": tau, "episodes_base": e_base, "episodes_method": e_m,
+            "episodes_base_per_seed": per_seed(base), "episodes_method_per_seed": per_seed(method),
             "factor": e_base / e_m if not math.isnan(e_m) else math.nan,
             "factor_upper_bound": e_base / cap if math.isnan(e_m) else math.nan,
             "ci_low": float(lo), "ci_high": float(hi), "boot_missed": missed, "n_boot": len(boot),
@@ -112,7 +120,7 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cols = ["task", "method", "seeds_base", "seeds_method", "tau", "episodes_base", "episodes_method", "factor",
-            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot"]
+            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot", "episodes_base_per_seed", "episodes_method_per_seed"]
     lines = [",".join(cols)]
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4), squeeze=False)
     for ax, task in zip(axes[0], task_names):
