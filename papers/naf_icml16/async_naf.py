@@ -50,7 +50,7 @@ from jax.flatten_util import ravel_pytree
 
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
-from common.loop import Carry, _action_map, _hms, _progress, _zeros, evaluate, open_run, scan_updates
+from common.loop import Carry, DivergedError, _action_map, _hms, _progress, _zeros, evaluate, open_run, scan_updates
 from common.replay import replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.naf import NAF
@@ -310,7 +310,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
             if not bool(healthy):
                 msg = f"non-finite NAF losses at update {host['updates']}; the last good checkpoint in {ckpt_dir} is kept"
                 runs.write_status(run_dir, "diverged", msg)
-                raise FloatingPointError(msg)
+                raise DivergedError(msg)
             if on_update is not None:
                 on_update(host["updates"], procs)
             if host["updates"] % cfg.publish_every < n:
