@@ -128,8 +128,12 @@ def test_algorithm_2_and_async_grids():
     from papers.naf_icml16.async_naf import workers_of
     from papers.naf_icml16.experiments import EXPERIMENTS, TABLE_3_3_NUMBERS, base_task, mb_method
 
-    assert mb_method("naf") == ("naf_mb", "true", {}) and mb_method("imr_ilqg_0.5-tvlg") == ("imr_ilqg_0.5", "tvlg", {})
-    assert mb_method("imr-tvlg-off20") == ("imr", "tvlg", {"imagination_off_episode": 20})
+    assert mb_method("naf") == ("naf_mb", "true", {}, {})
+    assert mb_method("imr_ilqg_0.5-tvlg") == ("imr_ilqg_0.5", "tvlg", {}, {})
+    assert mb_method("imr-tvlg-off20") == ("imr", "tvlg", {"imagination_off_episode": 20}, {})
+    assert mb_method("naf-bn0") == ("naf_mb", "true", {}, {"batch_norm": False})
+    with pytest.raises(ConfigError, match="unknown option 'bn2'"):
+        mb_method("imr-true-bn2")
     with pytest.raises(ConfigError, match="unknown Algorithm 2 method"):
         mb_method("imr-gp")
     assert base_task("reacher_single") == ("reacher", {"single_target": True}) and base_task("peg") == ("peg", {})
@@ -142,7 +146,8 @@ def test_algorithm_2_and_async_grids():
     assert all(c.overrides_dict.get("mb.ilqg_replan_every") == 10 for c in paper if "ilqg" in c.method)  # MPC
     local = EXPERIMENTS["fig_3_4"].cells("local")
     eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
-    assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60} and len(local) == 15
+    assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60, "naf-bn0": 200,
+                   "imr-true-bn0": 60, "imr-tvlg-bn0": 60} and len(local) == 24
     f34 = EXPERIMENTS["fig_3_4"].cells("paper")
     assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
     assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}

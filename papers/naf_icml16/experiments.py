@@ -84,24 +84,31 @@ def base_task(name: str) -> tuple[str, dict]:
     return TASK_VARIANTS.get(name, (name, {}))
 
 
-def mb_method(name: str) -> tuple[str, str, dict]:
-    """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides)`` of an Algorithm 2 method name: ``naf``
-    (NAF alone with the model-based hyperparameters, Table 3.3's "-") or ``<label>-<model>[-off<N>]``, e.g.
-    ``imr-tvlg``, ``ilqg_0.5-true``, ``imr-tvlg-off20`` (imagination switched off after N episodes, 3.3.3)."""
+def mb_method(name: str) -> tuple[str, str, dict, dict]:
+    """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides, NAFConfig overrides)`` of an Algorithm 2
+    method name ``<base>[-<option>...]``: base ``naf`` (NAF alone with the model-based hyperparameters, Table
+    3.3's "-") or ``<label>-<model>`` (e.g. ``imr-tvlg``, ``ilqg_0.5-true``); options ``off<N>`` (imagination
+    switched off after N episodes, 3.3.3) and ``bn0`` (batch norm off, against 3.3.2's fixed "on")."""
     from papers.naf_icml16.imagination import MODELS
     from papers.naf_icml16.mb_loop import MB_METHODS
 
-    if name == "naf":
-        return "naf_mb", "true", {}  # no model is used (rollout_length 0, no iLQG episodes)
     parts = name.split("-")
-    over = {}
-    if len(parts) == 3 and parts[2].startswith("off") and parts[2][3:].isdigit():
-        over = {"imagination_off_episode": int(parts[2][3:])}
-        parts = parts[:2]
-    if len(parts) != 2 or parts[0] not in MB_METHODS or parts[1] not in MODELS:
-        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>[-off<N>]' with label in "
-                          f"{list(MB_METHODS)} and model in {list(MODELS)}")
-    return parts[0], parts[1], over
+    if parts[0] == "naf":
+        label, model, opts = "naf_mb", "true", parts[1:]  # no model is used (rollout_length 0, no iLQG episodes)
+    elif len(parts) >= 2 and parts[0] in MB_METHODS and parts[1] in MODELS:
+        label, model, opts = parts[0], parts[1], parts[2:]
+    else:
+        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>' with label in "
+                          f"{list(MB_METHODS)} and model in {list(MODELS)}, then options -off<N>, -bn0")
+    mb, agent = {}, {}
+    for o in opts:
+        if o.startswith("off") and o[3:].isdigit():
+            mb["imagination_off_episode"] = int(o[3:])
+        elif o == "bn0":
+            agent["batch_norm"] = False
+        else:
+            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0")
+    return label, model, mb, agent
 
 
 def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any], mb_overrides: Mapping[str, Any],
@@ -110,9 +117,10 @@ def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, 
     """One Algorithm 2 run: ``task`` a Table 3.1 domain or a :data:`TASK_VARIANTS` name, ``method`` as :func:`mb_method`."""
     from papers.naf_icml16.mb_loop import run_mb
 
-    label, model, over = mb_method(method)
+    label, model, mb_over, agent_over = mb_method(method)
     base, task_kwargs = base_task(task)
-    return run_mb(base, seed, label, model, agent_overrides, {**over, **mb_overrides}, loop_cfg, run_dir, resume,
+    return run_mb(base, seed, label, model, {**agent_over, **agent_overrides}, {**mb_over, **mb_overrides}, loop_cfg,
+                  run_dir, resume,
                   {**record, "grid_task": task}, meta=meta, task_kwargs=task_kwargs)
 
 
@@ -230,8 +238,10 @@ def _episodes(task: str, n: int) -> dict:
 
 
 # "imr-tvlg-off20": imagination off after 20 episodes (3.3.3's switch-off; 20 is ours, chosen after the local
-# imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25).
-_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60}
+# imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25). "-bn0":
+# batch norm off (a diagnostic against 3.3.2's fixed "on": with it, plain NAF's Q diverged after ~60k updates).
+_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60,
+                           "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
     "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),

@@ -78,7 +78,7 @@ def _defaults(argv: list[str]) -> Args:
     mb = None
     if known.method not in hparams.METHODS:
         try:
-            label, model, over = mb_method(known.method)
+            label, model, over, agent_over = mb_method(known.method)
         except ConfigError:
             raise ConfigError(f"unknown method {known.method!r}; known: {list(hparams.METHODS)} or an Algorithm 2 "
                               f"method '<label>-<model>' (e.g. imr-tvlg)") from None
@@ -89,7 +89,8 @@ def _defaults(argv: list[str]) -> Args:
         raise ConfigError(f"task {known.task!r} (3.3.3's single-target variant) is for the Algorithm 2 methods "
                           f"'<label>-<model>', e.g. naf_mb-true (NAF alone) or imr-tvlg; got {known.method!r}")
     _, _, loop = split_overrides(loop_overrides(known.budget, known.task))
-    naf = mb_agent_config() if mb else hparams.naf_config(known.method if known.method in hparams.NAF_METHODS else "naf")
+    naf = (mb_agent_config(**agent_over) if mb else
+           hparams.naf_config(known.method if known.method in hparams.NAF_METHODS else "naf"))
     ddpg = ddpg_config(hparams.DDPG_PRESET, **hparams.ddpg_overrides(*hparams.default_point()))
     return Args(method=known.method, task=known.task, budget=known.budget, naf=naf, ddpg=ddpg,
                 mb=mb or MBNAFConfig(), loop=replace(LoopConfig(), loop))
