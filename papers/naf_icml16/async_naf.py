@@ -394,8 +394,12 @@ def _done_runs(root: Path, budget: str) -> dict[int, list[dict]]:
 
 def report(root: str | Path = "runs", budget: str = "local", out: str | Path = "papers/naf_icml16/results") -> Path:
     """Fig. 3.7's two panels (test return against updates and against wall time; mean over seeds, shaded
-    range) as ``fig_3_7.png``, and ``fig_3_7.csv``: per worker count the seeds, the env steps collected, and
-    the test return (mean +- std over seeds) after 1/3, 2/3 and all of the updates."""
+    range) as ``fig_3_7.png``, and ``fig_3_7.csv``: per worker count the seeds, the env steps collected, the
+    test return (mean +- sample std over seeds) after 1/3, 2/3 and all of the updates, and the mean test
+    return over each third of the evaluations (less noisy than single evaluations) with its 95% bootstrap
+    interval over seeds."""
+    from common.report import bootstrap_ci, sample_std
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -407,7 +411,8 @@ def report(root: str | Path = "runs", budget: str = "local", out: str | Path = "
         raise FileNotFoundError(f"no done fig_3_7 runs of budget {budget!r} under {root}")
     out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    rows = ["workers,seeds,env_steps,updates,return_at_third,return_at_two_thirds,return_final"]
+    rows = ["workers,seeds,env_steps,updates,return_at_third,return_at_two_thirds,return_final,"
+            "mean_first_third,mean_second_third,mean_last_third"]
     for w, ms in by_w.items():
         u = ms[0]["updates"]  # every run of a budget logs at the same updates
         ys = np.stack([m["eval_return"][: len(u)] for m in ms])
@@ -415,7 +420,11 @@ def report(root: str | Path = "runs", budget: str = "local", out: str | Path = "
             ax.plot(x, ys.mean(0), label=f"{w} worker{'s' if w > 1 else ''}")
             ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
         n = len(u) - 1
-        cols = [f"{ys[:, i].mean():.2f} +- {ys[:, i].std():.2f}" for i in (round(n / 3), round(2 * n / 3), n)]
+        cols = [f"{ys[:, i].mean():.2f} +- {sample_std(ys[:, i]):.2f}" for i in (round(n / 3), round(2 * n / 3), n)]
+        for part in np.array_split(np.arange(1, n + 1), 3):  # the evaluations after update 0, in thirds
+            per_seed = ys[:, part].mean(1)
+            lo, hi = bootstrap_ci(per_seed)
+            cols.append(f"{per_seed.mean():.2f} +- {sample_std(per_seed):.2f} [{lo:.2f} {hi:.2f}]")
         steps = np.mean([m["env_steps"][-1] for m in ms])
         rows.append(f"{w},{len(ms)},{steps:.0f},{int(u[-1])},{','.join(cols)}")
     for ax, label in ((axes[0], "parameter updates"), (axes[1], "wall time (s, seed mean)")):
