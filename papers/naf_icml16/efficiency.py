@@ -90,37 +90,42 @@ def factor(base: Sequence[tuple[np.ndarray, np.ndarray]], method: Sequence[tuple
             "seeds_base": len(base), "seeds_method": len(method)}
 
 
-def _curves(root: Path, experiment: str, budget: str) -> dict[tuple[str, str], list]:
-    """(task, method) -> per-seed (episodes, eval_return) of the done runs of a chapter-3 grid."""
+def _curves(root: Path, experiment: str, budget: str) -> tuple[dict[tuple[str, str], list], dict[tuple[str, str], int]]:
+    """``(curves, stopped)``: (task, method) -> per-seed (episodes, eval_return) of the done runs of a chapter-3
+    grid, and -> the number of its runs that stopped early (diverged or failed; left out, as common.report does)."""
     from papers.naf_icml16.experiments import EXPERIMENTS
 
     out: dict[tuple[str, str], list] = {}
+    stopped: dict[tuple[str, str], int] = {}
     for cell in EXPERIMENTS[experiment].cells(budget):
         d = cell.run_dir(root)
         st = runs.read_status(d) if d.exists() else None
         if st is not None and st.get("state") == "done":
             m = runs.read_metrics(d / "metrics.csv")
             out.setdefault((cell.task, cell.method), []).append((m["episodes"], m["eval_return"]))
-    return out
+        elif st is not None and st.get("state") in ("diverged", "failed"):
+            stopped[(cell.task, cell.method)] = stopped.get((cell.task, cell.method), 0) + 1
+    return out, stopped
 
 
 def report(experiment: str, budget: str, root: str | Path = "runs", out: str | Path = "papers/naf_icml16/results",
            base: str = "naf", frac: float = FRAC) -> Path:
-    """``<experiment>_efficiency.csv`` (every method against ``base`` per task) and ``<experiment>.png``
-    (seed-mean test return against episodes, the range over seeds shaded, ``tau`` dashed)."""
+    """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
+    diverged or failed, left out) and ``<experiment>.png`` (seed-mean test return against episodes of the done
+    runs, the range over seeds shaded, ``tau`` dashed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curves = _curves(Path(root), experiment, budget)
+    curves, stopped = _curves(Path(root), experiment, budget)
     task_names = sorted({t for t, _ in curves})
     if not task_names:
         raise FileNotFoundError(f"no done {experiment} runs of budget {budget!r} under {root}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cols = ["task", "method", "seeds_base", "seeds_method", "tau", "episodes_base", "episodes_method", "factor",
-            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot", "episodes_base_per_seed", "episodes_method_per_seed"]
+            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot", "episodes_base_per_seed", "episodes_method_per_seed", "runs_stopped"]
     lines = [",".join(cols)]
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4), squeeze=False)
     for ax, task in zip(axes[0], task_names):
@@ -136,6 +141,7 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
             ax.fill_between(e, ys.min(0), ys.max(0), alpha=0.15)
             if meth != base:
                 f = factor(curves[(task, base)], cs, frac)
+                f["runs_stopped"] = stopped.get((task, meth), 0)
                 lines.append(",".join([task, meth] + [f"{f[c]:.4g}" if isinstance(f[c], float) else str(f[c])
                                                        for c in cols[2:]]))
         ax.axhline(tau, ls="--", c="k", lw=0.8, label=f"tau = {tau:.2f}")
