@@ -110,7 +110,8 @@ def _curves(root: Path, experiment: str, budget: str) -> tuple[dict[tuple[str, s
 
 def report(experiment: str, budget: str, root: str | Path = "runs", out: str | Path = "papers/naf_icml16/results",
            base: str = "naf", frac: float = FRAC) -> Path:
-    """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
+    """``<experiment>_efficiency.csv`` (``_frac<f>`` added for another ``frac``; every method against ``base`` per
+    task; ``runs_stopped``: its runs that
     diverged or failed, left out) and ``<experiment>.png`` (seed-mean test return against episodes of the done
     runs, the range over seeds shaded, ``tau`` dashed)."""
     import matplotlib
@@ -151,9 +152,10 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
         ax.legend(fontsize=8)
     fig.suptitle(f"{experiment} ({budget} budget)")
     fig.tight_layout()
-    runs.save_png(fig, out / f"{experiment}.png")
-    runs.atomic_write_text(out / f"{experiment}_efficiency.csv", "\n".join(lines) + "\n")
-    return out / f"{experiment}_efficiency.csv"
+    suffix = "" if frac == FRAC else f"_frac{frac:g}"
+    runs.save_png(fig, out / f"{experiment}{suffix}.png")
+    runs.atomic_write_text(out / f"{experiment}_efficiency{suffix}.csv", "\n".join(lines) + "\n")
+    return out / f"{experiment}_efficiency{suffix}.csv"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
