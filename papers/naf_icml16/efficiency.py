@@ -110,10 +110,9 @@ def _curves(root: Path, experiment: str, budget: str) -> tuple[dict[tuple[str, s
 
 def report(experiment: str, budget: str, root: str | Path = "runs", out: str | Path = "papers/naf_icml16/results",
            base: str = "naf", frac: float = FRAC) -> Path:
-    """``<experiment>_efficiency.csv`` (``_frac<f>`` added for another ``frac``; every method against ``base`` per
-    task; ``runs_stopped``: its runs that
+    """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
     diverged or failed, left out) and ``<experiment>.png`` (seed-mean test return against episodes of the done
-    runs, the range over seeds shaded, ``tau`` dashed)."""
+    runs, the range over seeds shaded, ``tau`` dashed); ``_frac<f>`` is added to both names for another ``frac``."""
     import matplotlib
 
     matplotlib.use("Agg")
