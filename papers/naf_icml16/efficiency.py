@@ -112,7 +112,8 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
            base: str = "naf", frac: float = FRAC) -> Path:
     """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
     diverged or failed, left out) and ``<experiment>.png`` (seed-mean test return against episodes of the done
-    runs, the range over seeds shaded, ``tau`` dashed); ``_frac<f>`` is added to both names for another ``frac``."""
+    runs, the range over seeds shaded, ``tau`` dashed); ``_frac<f>`` / ``_base-<name>`` are added to both names for
+    another ``frac`` / ``base``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,7 +152,7 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
         ax.legend(fontsize=8)
     fig.suptitle(f"{experiment} ({budget} budget)")
     fig.tight_layout()
-    suffix = "" if frac == FRAC else f"_frac{frac:g}"
+    suffix = ("" if frac == FRAC else f"_frac{frac:g}") + ("" if base == "naf" else f"_base-{base}")
     runs.save_png(fig, out / f"{experiment}{suffix}.png")
     runs.atomic_write_text(out / f"{experiment}_efficiency{suffix}.csv", "\n".join(lines) + "\n")
     return out / f"{experiment}_efficiency{suffix}.csv"
