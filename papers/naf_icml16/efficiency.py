@@ -17,6 +17,7 @@ method whose seeds peak at different times (or fall back, as a diverging Q-funct
 ``tau`` in every seed while its mean curve never does.
 
     python -m papers.naf_icml16.efficiency fig_3_4 --budget local --out papers/naf_icml16/results
+    (writes fig_3_4_efficiency.csv and fig_3_4_efficiency.png there)
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def _curves(root: Path, experiment: str, budget: str) -> tuple[dict[tuple[str, s
 def report(experiment: str, budget: str, root: str | Path = "runs", out: str | Path = "papers/naf_icml16/results",
            base: str = "naf", frac: float = FRAC) -> Path:
     """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
-    diverged or failed, left out) and ``<experiment>.png`` (seed-mean test return against episodes of the done
+    diverged or failed, left out) and ``<experiment>_efficiency.png`` (seed-mean test return against episodes of the done
     runs, the range over seeds shaded, ``tau`` dashed); ``_frac<f>`` / ``_base-<name>`` are added to both names for
     another ``frac`` / ``base``."""
     import matplotlib
@@ -153,7 +154,7 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
     fig.suptitle(f"{experiment} ({budget} budget)")
     fig.tight_layout()
     suffix = ("" if frac == FRAC else f"_frac{frac:g}") + ("" if base == "naf" else f"_base-{base}")
-    runs.save_png(fig, out / f"{experiment}{suffix}.png")
+    runs.save_png(fig, out / f"{experiment}_efficiency{suffix}.png")
     runs.atomic_write_text(out / f"{experiment}_efficiency{suffix}.csv", "\n".join(lines) + "\n")
     return out / f"{experiment}_efficiency{suffix}.csv"
 
