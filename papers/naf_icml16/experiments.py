@@ -227,7 +227,7 @@ _SWEEP_GRIDS = {
 
 # Fig. 3.4 (Algorithm 2). Local: the single-target reacher (3.3.3), where all three models apply and one
 # plain-NAF baseline serves them all: NAF 200 episodes, imagination runs 60 (each of their env steps costs
-# I * (l + 1) = 55 NAF updates, ~0.1 s on this VM). Paper: 1,000 episodes of the single-target reacher and
+# I * (l + 1) = 55 NAF updates: ~0.19 s per step on this VM, two runs sharing it). Paper: 1,000 episodes of the single-target reacher and
 # gripper (the thesis's x-axis is not given; Table 3.3's reacher converges within 740), 5 seeds, with the
 # iLQG-mixing columns of Fig. 3.4a.
 _MB_SMOKE = {**_SMOKE, "loop.total_steps": 700, "loop.eval_every": 350}

@@ -10,8 +10,9 @@
 Methods: ``naf`` (Algorithm 1), ``naf_p`` (NAF with precision-term exploration, 3.1.1) and
 ``ddpg`` (the comparison, preset ``ch3``); Algorithm 2 (3.2) as ``<label>-<model>``: labels
 ``naf_mb`` (NAF alone with the model-based hyperparameters), ``ilqg_0.5``, ``imr``,
-``imr_ilqg_0.5``, ``imr_ilqg_1``, models ``true``, ``tvlg``, ``nn`` (e.g. ``imr-tvlg``; its
-settings are ``--mb.*``, NAF's ``--naf.*`` with batch norm on). Tasks: the ten Table 3.1
+``imr_ilqg_0.5``, ``imr_ilqg_1``, models ``true``, ``tvlg``, ``nn``, optional suffixes ``-off<N>``
+(imagination off after N episodes) and ``-bn0`` (batch norm off) (e.g. ``imr-tvlg``; its settings
+are ``--mb.*``, NAF's ``--naf.*`` with batch norm on). Tasks: the ten Table 3.1
 domains and 3.3.3's single-target variants ``reacher_single``, ``gripper_single``. A run writes its folder
 ``runs/naf_icml16/single/<task>/<method>/seed<k>`` (config, metrics.csv, checkpoints,
 curve.png) and resumes with ``--resume``. The budget sets the loop (env steps, evaluation every
