@@ -11,8 +11,9 @@ learning speed" (Fig. 3.7). The simulation analogue here:
   ``multiprocessing.Queue`` to the trainer;
 - the trainer (this process) moves arriving transitions into its replay buffer (one buffer shared
   by all workers, ``common.replay``), runs NAF updates (Algorithm 1's inner step, ``chunk`` per
-  compiled call) at most ``update_hz * time_scale`` per second once ``learning_starts``
-  transitions are in, and every ``publish_every`` updates publishes the policy's parameters
+  compiled call) at most ``update_hz * time_scale`` per second on average since learning started
+  (``learning_starts`` transitions in; after a pause it catches up, so updates and wall time stay in
+  proportion), and every ``publish_every`` updates publishes the policy's parameters
   (online network and batch-norm statistics, one flat float32 vector) into a
   ``multiprocessing.shared_memory`` block with a version counter, which collectors copy before
   their next step when the version changed;
@@ -241,6 +242,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     last_row = (host["updates"], host["env_steps"])
     next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
     next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+
     def log_row(carry: Carry) -> Carry:
         """Test the greedy policy (training pauses), append a metrics row."""
         nonlocal last_row, last_row_t
