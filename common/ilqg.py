@@ -191,6 +191,9 @@ class FiniteDiff:
 
     dynamics_eps: float = hp(1e-6, lo=0.0, lo_open=True)  # = TrueDynamics.linearize's mjd_transitionFD eps
     reward_eps: float = hp(1e-4, lo=0.0, lo_open=True)  # ours: ~ machine-eps^(1/4), the usual step for 2nd differences
+    # task rewards (task_dynamics): "chain" expands the reward as a function of (s, a, s') and chains it with the
+    # linearized dynamics (iLQG's first-order dynamics; ~10x cheaper), "simulate" differences whole simulator steps
+    task_reward: str = hp("chain", choices=("chain", "simulate"))
 
     def __post_init__(self):
         validate(self)
@@ -348,18 +351,28 @@ def controller_policy(ctrl: Controller, difference: Callable | None = None) -> C
     return lambda t, s: controller_action(ctrl, t, s, difference)
 
 
-def _fd_quadratic(fn: Callable[[np.ndarray], float], n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hessian and gradient of scalar ``fn`` at ``0`` in ``R^n`` by central differences (step ``h``)."""
+def _fd_points(n: int, h: float) -> np.ndarray:
+    """The evaluation points of :func:`_fd_assemble`'s central differences in ``R^n``: ``0``, ``+-h e_i``,
+    then ``h (+-e_i +-e_j)`` for ``i < j``."""
     E = h * np.eye(n)
-    f0 = fn(np.zeros(n))
-    fp = np.array([fn(E[i]) for i in range(n)])
-    fm = np.array([fn(-E[i]) for i in range(n)])
+    pairs = [p for i in range(n) for j in range(i + 1, n) for p in (E[i] + E[j], E[i] - E[j], E[j] - E[i], -E[i] - E[j])]
+    return np.concatenate([np.zeros((1, n)), E, -E, np.reshape(pairs, (-1, n))])
+
+
+def _fd_assemble(values: np.ndarray, n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hessian and gradient at ``0`` from the values of a scalar function at :func:`_fd_points`."""
+    f0, fp, fm, quad = values[0], values[1:n + 1], values[n + 1:2 * n + 1], values[2 * n + 1:].reshape(-1, 4)
     g = (fp - fm) / (2 * h)
     H = np.diag((fp - 2 * f0 + fm) / h**2)
-    for i in range(n):
-        for j in range(i + 1, n):
-            H[i, j] = H[j, i] = (fn(E[i] + E[j]) - fn(E[i] - E[j]) - fn(E[j] - E[i]) + fn(-E[i] - E[j])) / (4 * h * h)
+    iu = np.triu_indices(n, 1)
+    H[iu] = (quad[:, 0] - quad[:, 1] - quad[:, 2] + quad[:, 3]) / (4 * h * h)
+    H[iu[1], iu[0]] = H[iu]
     return H, g
+
+
+def _fd_quadratic(fn: Callable[[np.ndarray], float], n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hessian and gradient of scalar ``fn`` at ``0`` in ``R^n`` by central differences (step ``h``)."""
+    return _fd_assemble(np.array([fn(z) for z in _fd_points(n, h)]), n, h)
 
 
 def fd_linearize(step: Callable, s: Any, a: np.ndarray, eps: float, perturb: Callable | None = None,
@@ -556,6 +569,32 @@ def mpc(system: System, s0: Any, plan: np.ndarray, steps: int, cfg: MPCConfig) -
     return MPCResult(traj, replans)
 
 
+def chained_quadratize(transition_rewards: Callable, s: Any, a: np.ndarray, s1: Any, A: np.ndarray, B: np.ndarray,
+                       eps: float, perturb: Callable, reads_state: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Quadratic expansion of a reward of the transition, ``r(s, a) = G(s, a, s'(s, a))``, in ``[dx; da]``.
+
+    ``G``'s gradient and Hessian in ``w = [dx; da; dx']`` are central differences (step ``eps``) of
+    ``transition_rewards(S, A, S')`` (batched over the points: states ``s (+) dx``, actions ``a + da``, next
+    states ``s1 (+) dx'``, ``s1`` the true successor); with the dynamics' Jacobians ``dx' = A dx + B da`` and
+    ``M = [[I, 0], [0, I], [A, B]]``: ``g = M^T g_w``, ``H = M^T H_w M``. The gradient is exact (to the
+    differences' error); the Hessian leaves out ``G_s' d^2 s'`` -- the second-order dynamics term that iLQG
+    leaves out of the value expansion too (Tassa et al. 2012; DDP keeps it). ``reads_state = False``: ``G``
+    does not depend on ``s`` (no ``dx`` block in ``w``).
+    """
+    a = np.asarray(a, np.float64)
+    nx, nu = A.shape[1], B.shape[1]
+    I = np.eye(nx + nu)
+    M = np.vstack([I, np.hstack([A, B])]) if reads_state else np.vstack([I[nx:], np.hstack([A, B])])
+    n = M.shape[0]
+    W = _fd_points(n, eps)
+    o = nx if reads_state else 0
+    S = [perturb(s, w[:nx]) if reads_state else s for w in W]
+    S1 = [perturb(s1, w[o + nu:]) for w in W]
+    Hw, gw = _fd_assemble(np.asarray(transition_rewards(np.stack(S), a + W[:, o:o + nu], np.stack(S1)), np.float64),
+                          n, eps)
+    return M.T @ Hw @ M, M.T @ gw
+
+
 def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     """A :class:`System` for a ``common.tasks`` task with true-dynamics access (``TrueDynamics``, base.py).
 
@@ -563,10 +602,14 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     ``(dqpos, qvel, act)`` via ``env.state_perturb`` / ``env.state_difference``. ``step`` and ``reward``
     replay one environment step with ``env.simulate`` (the running episode is untouched); the dynamics
     Jacobians come from ``env.linearize(coords="state")`` (``mjd_transitionFD``; central finite
-    differences of ``simulate`` for RK4 models, which it does not support). The tasks expose no
-    differentiable reward (it is computed inside the step, after the physics), so the reward's
-    gradient and Hessian are central finite differences of ``simulate``'s reward (``fd.reward_eps``).
-    The goal of a goal-conditioned task is part of the state (``data.userdata`` / mocap), so it stays fixed.
+    differences of ``simulate`` for RK4 models, which it does not support). The tasks compute the reward
+    after the physics, from the next state (and, for some, the state before), so it has no closed-form
+    derivative here: with ``fd.task_reward = "chain"`` (default) its expansion is
+    :func:`chained_quadratize` of ``env.transition_rewards`` (differences of the reward function alone,
+    chained with the Jacobians), with ``"simulate"`` central differences of whole ``simulate`` steps (exact
+    second order, ~10x the cost: ~2 n^2 simulator steps per time step, ``n = 2 nv + na + da``); both step
+    ``fd.reward_eps``. The goal of a goal-conditioned task is part of the state (``data.userdata`` /
+    mocap), so it stays fixed.
     """
 
     def step(s, a):
@@ -575,12 +618,19 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     def reward(s, a):
         return float(env.simulate(s, np.asarray(a, np.float64)[None])[2][0])
 
-    if env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
-        linearize = None
-    else:
-        linearize = lambda s, a: env.linearize(s, np.asarray(a, np.float64), coords="state")
+    rk4 = env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    linearize = None if rk4 else (lambda s, a: env.linearize(s, np.asarray(a, np.float64), coords="state"))
+    quadratize = None
+    if fd.task_reward == "chain":
+        jac = linearize or (lambda s, a: fd_linearize(step, s, a, fd.dynamics_eps, env.state_perturb,
+                                                      env.state_difference))
+
+        def quadratize(s, a):
+            return chained_quadratize(env.transition_rewards, s, a, step(s, a), *jac(s, a), fd.reward_eps,
+                                      env.state_perturb, env.reward_reads_state)
+
     bounds = (env.action_space.low, env.action_space.high)
-    return make_system(step, reward, fd=fd, linearize=linearize, perturb=env.state_perturb,
+    return make_system(step, reward, fd=fd, linearize=linearize, quadratize=quadratize, perturb=env.state_perturb,
                        difference=env.state_difference, action_bounds=bounds)
 
 

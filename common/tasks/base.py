@@ -668,6 +668,37 @@ class MujocoTask(TrueDynamics, gymnasium.Env):
         mujoco.mj_kinematics(self.model, self.data)
         return action, before
 
+    @property
+    def reward_reads_state(self) -> bool:
+        """Whether the reward looks at the state before the step (the task overrides ``_before_step``);
+        if not, it is a function of the action and the next state alone."""
+        return type(self)._before_step is not MujocoTask._before_step
+
+    def transition_rewards(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """Rewards of the steps ``states[i] --actions[i]--> next_states[i]`` without simulating them: the
+        task's reward at ``next_states[i]`` (any state: a perturbed or predicted one) with ``before`` taken at
+        ``states[i]``. Equals ``simulate``'s reward where ``next_states[i]`` is the true successor (both read
+        the same fields after ``mj_kinematics`` / ``mj_forward``). The running episode is untouched."""
+        actions = np.asarray(actions, np.float64)
+        if actions.ndim != 2 or actions.shape[1] != self.model.nu or len(states) != len(actions) != len(next_states):
+            raise ValueError(f"transition_rewards: need states (m, {self.state_size}), actions (m, {self.model.nu}), "
+                             f"next_states (m, {self.state_size}); got actions {actions.shape}")
+        backup = self._scratch_data("simulate")
+        mujoco.mj_copyData(backup, self.model, self.data)
+        reads = self.reward_reads_state
+        out = np.empty(len(actions))
+        try:
+            for i, action in enumerate(actions):
+                before = None
+                if reads:
+                    self.set_state(states[i])
+                    before = self._before_step()
+                self.set_state(next_states[i])
+                out[i] = self._reward(action, before)[0]
+        finally:
+            mujoco.mj_copyData(self.data, self.model, backup)
+        return out
+
     def render(self):
         if self.render_mode != "rgb_array":
             raise ValueError(f"{type(self).__name__}: render() needs render_mode='rgb_array'")

@@ -240,8 +240,11 @@ def _episodes(task: str, n: int) -> dict:
 # "imr-tvlg-off20": imagination off after 20 episodes (3.3.3's switch-off; 20 is ours, chosen after the local
 # imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25). "-bn0":
 # batch norm off (a diagnostic against 3.3.2's fixed "on": with it, plain NAF's Q diverged after ~60k updates).
+# Fig. 3.4a's iLQG-mixing columns run with batch norm off only (their batch-norm-on baselines diverge), iLQG-0.5
+# for 100 episodes (one iLQG plan of 10 iterations costs ~16 s here, half the episodes plan).
 _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60,
-                           "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60}
+                           "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60,
+                           "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
     "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),
