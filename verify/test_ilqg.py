@@ -377,3 +377,46 @@ def test_task_dynamics_reacher_linearization_and_one_ilqg_step():
     replay = env.simulate(s0, res.trajectory.actions)[2].sum()
     np.testing.assert_allclose(replay, res.returns[1], rtol=1e-12)
     np.testing.assert_allclose(env.simulate(s0, np.zeros((20, 3)))[2].sum(), res.returns[0], rtol=1e-12)
+
+
+def test_chained_reward_expansion_is_exact_under_linear_dynamics():
+    """chained_quadratize of r(s, a) = G(s, a, s') with s' = A s + B a: iLQG's dropped term (G_s' times the
+    dynamics' curvature) is zero, so gradient and Hessian equal central differences of r itself; with and
+    without the dx block (a G that ignores s)."""
+    rng = np.random.default_rng(3)
+    ds, da = 3, 2
+    A, B = rng.standard_normal((ds, ds)), rng.standard_normal((ds, da))
+    s, a = rng.standard_normal(ds), rng.standard_normal(da)
+    W = rng.standard_normal((ds, ds))
+
+    def G(S, Acts, S1, reads=True):
+        out = -np.log1p(np.sum((S1 @ W) ** 2, axis=-1)) - 0.3 * np.sum(Acts**2, axis=-1) * np.sin(S1[:, 0])
+        return out + (np.cos(S @ W[0]) * Acts[:, 0] if reads else 0.0)
+
+    plus = lambda x, d: x + d
+    for reads in (True, False):
+        g3 = lambda S, Acts, S1, reads=reads: G(S, Acts, S1, reads)
+        H, g = L.chained_quadratize(g3, s, a, A @ s + B @ a, A, B, 1e-4, plus, reads)
+        r = lambda x, u, reads=reads: float(G(x[None], u[None], (A @ x + B @ u)[None], reads)[0])
+        H_ref, g_ref = L.fd_quadratize(r, s, a, 1e-4)
+        np.testing.assert_allclose(g, g_ref, rtol=1e-7, atol=1e-8)
+        np.testing.assert_allclose(H, H_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_chained_task_reward_expansion_matches_differencing_simulate():
+    """On the ch3 reacher (reward of the next state) and cheetah (reads the state before the step too), the
+    chained expansion's gradient equals central differences through whole simulator steps; on the reacher
+    (smooth, no contacts) the Hessians agree to 1% (measured 0.13%: the dynamics' curvature is small)."""
+    from common import tasks
+
+    for name, hess_tol in (("reacher", 1e-2), ("cheetah", None)):
+        env = tasks.make(name, seed=0)
+        env.reset()
+        for _ in range(3):
+            env.step(0.5 * env.action_space.sample())
+        s, a = env.get_state(), 0.3 * np.ones(env.model.nu)
+        Hc, gc = L.task_dynamics(env, L.FiniteDiff()).quadratize(s, a)
+        Hs, gs = L.task_dynamics(env, L.FiniteDiff(task_reward="simulate")).quadratize(s, a)
+        np.testing.assert_allclose(gc, gs, atol=1e-6 * np.abs(gs).max())
+        if hess_tol is not None:
+            np.testing.assert_allclose(Hc, Hs, atol=hess_tol * np.abs(Hs).max())

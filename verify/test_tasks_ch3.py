@@ -193,6 +193,27 @@ def test_simulate_equals_stepping_and_leaves_episode_untouched(name):
     np.testing.assert_array_equal(states[-1], env.get_state())
 
 
+@pytest.mark.parametrize("name", CH3)
+def test_transition_rewards_equal_simulated_rewards_and_leave_episode_untouched(name):
+    """transition_rewards(s, a, s') on true successors gives simulate's rewards (to rounding: set_state runs
+    mj_forward, the step mj_kinematics), reads the state before the step exactly when the task says so,
+    and does not move the running episode."""
+    env = tasks.make(name, seed=6)
+    _warm(env)
+    state = env.get_state()
+    acts = _actions(env, 6, seed=22)
+    nxt, _, rewards = env.simulate(state, acts)
+    prev = np.concatenate([state[None], nxt[:-1]])
+    got = env.transition_rewards(prev, acts, nxt)
+    np.testing.assert_array_equal(env.get_state(), state)
+    np.testing.assert_allclose(got, rewards, rtol=1e-9, atol=1e-12)
+    shuffled = env.transition_rewards(prev[::-1], acts, nxt)
+    if env.reward_reads_state:
+        assert not np.allclose(shuffled, got), "a state-reading reward must depend on the state before the step"
+    else:
+        np.testing.assert_array_equal(shuffled, got)
+
+
 
 
 @pytest.mark.parametrize("name", CH3)

@@ -450,8 +450,9 @@ class ILQGExplorer:
     (``replan_every = None``), or for the first ``len(plan)`` steps of an MPC episode (3.3.2): then every
     ``replan_every`` steps ``action`` replans from the current state, warm-started with the previous plan
     shifted by the executed steps (its last action repeated). Actions are samples of Eq. 2.10's controller.
-    Cost: one iLQG iteration expands the task along the plan (``mjd_transitionFD`` plus a central
-    finite-difference reward Hessian of ``~2 n^2`` simulator steps per time step, ``n = 2 nv + na + da``).
+    Cost: one iLQG iteration expands the task along the plan (``common.ilqg.task_dynamics``: ``mjd_transitionFD``
+    and central differences of the transition reward, ``~2 n^2`` reward evaluations per time step,
+    ``n = (2 or 1) (2 nv + na) + da``).
     """
 
     def __init__(self, system: L.System, cfg: L.ILQGConfig, c: float | None, sigma: float,
