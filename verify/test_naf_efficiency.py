@@ -51,3 +51,32 @@ def test_a_method_that_never_reaches_tau_gets_an_upper_bound():
 def test_curves_of_different_grids_are_refused():
     with pytest.raises(ValueError, match="same episodes"):
         E.mean_curve([_curve(1.0), (EPS + 1, _curve(1.0)[1])])
+
+
+def test_report_writes_a_row_per_threshold_and_filters_methods(tmp_path):
+    """report() on fake done runs of fig_3_4's smoke grid (naf, imr-true, imr-tvlg on reacher_single): one CSV
+    row per (method, frac) with factor()'s value, a PNG, and the methods filter honoured."""
+    import csv
+
+    from common import runs
+    from papers.naf_icml16.experiments import EXPERIMENTS
+
+    speeds = {"naf": 1.0, "imr-true": 3.0, "imr-tvlg": 2.0}
+    for cell in EXPERIMENTS["fig_3_4"].cells("smoke"):
+        d = cell.run_dir(tmp_path)
+        d.mkdir(parents=True)
+        e, r = _curve(speeds[cell.method])
+        runs.atomic_write_text(d / "metrics.csv", "episodes,eval_return\n"
+                               + "".join(f"{a:g},{float(b)!r}\n" for a, b in zip(e, r)))
+        runs.write_status(d, "done")
+    out = E.report("fig_3_4", "smoke", tmp_path, tmp_path / "out", fracs=(0.5, 0.9))
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["method"], float(r["frac"])) for r in rows] == [("imr-true", 0.5), ("imr-true", 0.9),
+                                                               ("imr-tvlg", 0.5), ("imr-tvlg", 0.9)]
+    ref = E.factor([_curve(1.0)], [_curve(3.0)], 0.9)["factor"]
+    assert float(rows[1]["factor"]) == pytest.approx(ref, rel=1e-3) and rows[1]["runs_stopped"] == "0"
+    assert (tmp_path / "out" / "fig_3_4_efficiency.png").stat().st_size > 0
+    only = E.report("fig_3_4", "smoke", tmp_path, tmp_path / "out2", fracs=(0.9,), methods=("imr-tvlg",))
+    assert [r["method"] for r in csv.DictReader(only.open())] == ["imr-tvlg"]
+    with pytest.raises(ValueError, match="frac"):
+        E.report("fig_3_4", "smoke", tmp_path, tmp_path / "out3", fracs=(1.5,))

@@ -16,8 +16,11 @@ Beside it, each seed's own first episode at ``tau`` (``episodes_*_per_seed``, ``
 method whose seeds peak at different times (or fall back, as a diverging Q-function does) can reach
 ``tau`` in every seed while its mean curve never does.
 
-    python -m papers.naf_icml16.efficiency fig_3_4 --budget local --out papers/naf_icml16/results
-    (writes fig_3_4_efficiency.csv and fig_3_4_efficiency.png there)
+    python -m papers.naf_icml16.efficiency fig_3_4 --budget local                       # all methods vs naf
+    python -m papers.naf_icml16.efficiency fig_3_4 --budget local --base naf-bn0 \
+        --methods imr-true-bn0,imr-tvlg-bn0,ilqg_0.5-true-bn0,imr_ilqg_0.5-true-bn0       # batch norm off
+    (write fig_3_4_efficiency[_base-naf-bn0].{csv,png} to --out, default papers/naf_icml16/results;
+    a row per threshold, --fracs 0.5,0.9 by default)
 """
 
 from __future__ import annotations
@@ -50,10 +53,14 @@ def episodes_to(episodes: np.ndarray, returns: np.ndarray, tau: float) -> float:
     return float(episodes[hit[0]]) if hit.size else math.nan
 
 
-def threshold(base: Sequence[tuple[np.ndarray, np.ndarray]], frac: float = FRAC) -> float:
-    """``tau = r_0 + frac (r_best - r_0)`` of the baseline's mean curve."""
+def _check_frac(frac: float) -> None:
     if not 0 < frac <= 1:
         raise ValueError(f"frac must be in (0, 1], got {frac}")
+
+
+def threshold(base: Sequence[tuple[np.ndarray, np.ndarray]], frac: float = FRAC) -> float:
+    """``tau = r_0 + frac (r_best - r_0)`` of the baseline's mean curve."""
+    _check_frac(frac)
     _, r = mean_curve(base)
     return float(r[0] + frac * (np.max(r) - r[0]))
 
@@ -110,30 +117,35 @@ def _curves(root: Path, experiment: str, budget: str) -> tuple[dict[tuple[str, s
 
 
 def report(experiment: str, budget: str, root: str | Path = "runs", out: str | Path = "papers/naf_icml16/results",
-           base: str = "naf", frac: float = FRAC) -> Path:
-    """``<experiment>_efficiency.csv`` (every method against ``base`` per task; ``runs_stopped``: its runs that
-    diverged or failed, left out) and ``<experiment>_efficiency.png`` (seed-mean test return against episodes of the done
-    runs, the range over seeds shaded, ``tau`` dashed); ``_frac<f>`` / ``_base-<name>`` are added to both names for
-    another ``frac`` / ``base``."""
+           base: str = "naf", fracs: Sequence[float] = (0.5, FRAC), methods: Sequence[str] | None = None) -> Path:
+    """``<experiment>_efficiency.csv``: every method (or those in ``methods``) against ``base`` per task, one row
+    per ``frac`` of ``fracs`` (``runs_stopped``: the method's runs that diverged or failed, left out), and
+    ``<experiment>_efficiency.png``: seed-mean test return against episodes of the done runs, the range over
+    seeds shaded, one dashed ``tau`` per ``frac``. ``_base-<name>`` is added to both names for another ``base``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     curves, stopped = _curves(Path(root), experiment, budget)
+    if methods is not None:
+        curves = {k: v for k, v in curves.items() if k[1] in methods or k[1] == base}
     task_names = sorted({t for t, _ in curves})
     if not task_names:
-        raise FileNotFoundError(f"no done {experiment} runs of budget {budget!r} under {root}")
+        raise FileNotFoundError(f"no done {experiment} runs of budget {budget!r} under {root}"
+                                + (f" among methods {list(methods)}" if methods is not None else ""))
+    for frac in fracs:
+        _check_frac(frac)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cols = ["task", "method", "seeds_base", "seeds_method", "tau", "episodes_base", "episodes_method", "factor",
-            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot", "episodes_base_per_seed", "episodes_method_per_seed", "runs_stopped"]
+    cols = ["task", "method", "frac", "seeds_base", "seeds_method", "tau", "episodes_base", "episodes_method", "factor",
+            "factor_upper_bound", "ci_low", "ci_high", "boot_missed", "n_boot", "episodes_base_per_seed",
+            "episodes_method_per_seed", "runs_stopped"]
     lines = [",".join(cols)]
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4), squeeze=False)
     for ax, task in zip(axes[0], task_names):
         if (task, base) not in curves:
             continue
-        tau = threshold(curves[(task, base)], frac)
         for (t, meth), cs in sorted(curves.items()):
             if t != task:
                 continue
@@ -141,19 +153,20 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
             ys = np.stack([np.asarray(c[1][: len(e)], float) for c in cs])
             ax.plot(e, r, label=f"{meth} ({len(cs)} seeds)")
             ax.fill_between(e, ys.min(0), ys.max(0), alpha=0.15)
-            if meth != base:
-                f = factor(curves[(task, base)], cs, frac)
-                f["runs_stopped"] = stopped.get((task, meth), 0)
+            for frac in fracs if meth != base else ():
+                f = {"frac": frac, **factor(curves[(task, base)], cs, frac), "runs_stopped": stopped.get((task, meth), 0)}
                 lines.append(",".join([task, meth] + [f"{f[c]:.4g}" if isinstance(f[c], float) else str(f[c])
                                                        for c in cols[2:]]))
-        ax.axhline(tau, ls="--", c="k", lw=0.8, label=f"tau = {tau:.2f}")
+        for frac, ls in zip(fracs, ("--", ":", "-.", (0, (5, 5)))):
+            tau = threshold(curves[(task, base)], frac)
+            ax.axhline(tau, ls=ls, c="k", lw=0.8, label=f"tau = {tau:.2f} ({frac:g} of {base}'s gain)")
         ax.set_title(task)
         ax.set_xlabel("training episodes")
         ax.set_ylabel("test return")
         ax.legend(fontsize=8)
     fig.suptitle(f"{experiment} ({budget} budget)")
     fig.tight_layout()
-    suffix = ("" if frac == FRAC else f"_frac{frac:g}") + ("" if base == "naf" else f"_base-{base}")
+    suffix = "" if base == "naf" else f"_base-{base}"
     runs.save_png(fig, out / f"{experiment}_efficiency{suffix}.png")
     runs.atomic_write_text(out / f"{experiment}_efficiency{suffix}.csv", "\n".join(lines) + "\n")
     return out / f"{experiment}_efficiency{suffix}.csv"
@@ -166,9 +179,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--runs-root", default="runs")
     ap.add_argument("--out", default="papers/naf_icml16/results")
     ap.add_argument("--base", default="naf", help="the baseline method (default: naf)")
-    ap.add_argument("--frac", type=float, default=FRAC, help="tau's fraction of the baseline's improvement")
+    ap.add_argument("--fracs", default=f"0.5,{FRAC:g}",
+                    help="tau's fractions of the baseline's improvement, comma-separated (default: 0.5,0.9)")
+    ap.add_argument("--methods", default=None, help="comma-separated: only these methods (default: all)")
     a = ap.parse_args(argv)
-    path = report(a.experiment, a.budget, a.runs_root, a.out, a.base, a.frac)
+    try:
+        fracs = tuple(float(x) for x in a.fracs.split(","))
+    except ValueError:
+        ap.error(f"--fracs: {a.fracs!r} is not a comma-separated list of numbers in (0, 1]")
+    methods = tuple(a.methods.split(",")) if a.methods else None
+    try:
+        path = report(a.experiment, a.budget, a.runs_root, a.out, a.base, fracs, methods)
+    except ValueError as e:
+        ap.error(str(e))
     print(Path(path).read_text(), end="")
     return 0
 
