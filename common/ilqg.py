@@ -583,8 +583,8 @@ def chained_quadratize(transition_rewards: Callable, s: Any, a: np.ndarray, s1: 
     """
     a = np.asarray(a, np.float64)
     nx, nu = A.shape[1], B.shape[1]
-    I = np.eye(nx + nu)
-    M = np.vstack([I, np.hstack([A, B])]) if reads_state else np.vstack([I[nx:], np.hstack([A, B])])
+    eye = np.eye(nx + nu)
+    M = np.vstack([eye, np.hstack([A, B])]) if reads_state else np.vstack([eye[nx:], np.hstack([A, B])])
     n = M.shape[0]
     W = _fd_points(n, eps)
     o = nx if reads_state else 0

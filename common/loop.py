@@ -94,12 +94,10 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def scan_updates(agent: Agent, metric_names: tuple[str, ...], carry, replay: Replay, n_updates: int):
-    """``n_updates`` minibatches from ``replay`` and ``agent.update`` over them in one ``lax.scan``; adds
-    the metrics to ``carry.msum`` / ``mcount`` and folds the NaN guard into ``carry.healthy``. ``carry``
-    is any NamedTuple with ``agent, key, healthy, msum, mcount`` (:class:`Carry`, the async trainer's)."""
-    key, sub = jax.random.split(carry.key)
-    batches = jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(sub, n_updates))
+def scan_batches(agent: Agent, metric_names: tuple[str, ...], carry, batches):
+    """``agent.update`` over the stacked minibatches ``batches`` in one ``lax.scan``; adds the metrics to
+    ``carry.msum`` / ``mcount`` and folds the NaN guard into ``carry.healthy``. ``carry`` is any NamedTuple
+    with ``agent, healthy, msum, mcount`` (:class:`Carry`, the async trainer's, Algorithm 2's)."""
     st, ms = jax.lax.scan(agent.update, carry.agent, batches)
     msum = {k: carry.msum[k] + jnp.nansum(ms[k]) for k in metric_names}
     mcount = {k: carry.mcount[k] + jnp.sum(jnp.isfinite(ms[k])) for k in metric_names}
@@ -107,7 +105,14 @@ def scan_updates(agent: Agent, metric_names: tuple[str, ...], carry, replay: Rep
     # within an update or two); the whole state is checked before each checkpoint is written.
     # Checking the whole state here on every call cost 15% of the ch5 loop (make bench).
     healthy = carry.healthy & jnp.all(jnp.stack([jnp.all(jnp.isfinite(ms[k])) for k in agent.health_metrics]))
-    return carry._replace(agent=st, key=key, healthy=healthy, msum=msum, mcount=mcount)
+    return carry._replace(agent=st, healthy=healthy, msum=msum, mcount=mcount)
+
+
+def scan_updates(agent: Agent, metric_names: tuple[str, ...], carry, replay: Replay, n_updates: int):
+    """:func:`scan_batches` over ``n_updates`` minibatches sampled from ``replay`` with ``carry.key``."""
+    key, sub = jax.random.split(carry.key)
+    batches = jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(sub, n_updates))
+    return scan_batches(agent, metric_names, carry._replace(key=key), batches)
 
 
 def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):

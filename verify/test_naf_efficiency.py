@@ -67,7 +67,7 @@ def test_report_writes_a_row_per_threshold_and_filters_methods(tmp_path):
         d.mkdir(parents=True)
         e, r = _curve(speeds[cell.method])
         runs.atomic_write_text(d / "metrics.csv", "episodes,eval_return\n"
-                               + "".join(f"{a:g},{float(b)!r}\n" for a, b in zip(e, r)))
+                               + "".join(f"{a:g},{float(b)!r}\n" for a, b in zip(e, r, strict=True)))
         runs.write_status(d, "done")
     out = E.report("fig_3_4", "smoke", tmp_path, tmp_path / "out", fracs=(0.5, 0.9))
     rows = list(csv.DictReader(out.open()))

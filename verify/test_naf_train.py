@@ -146,8 +146,9 @@ def test_algorithm_2_and_async_grids():
     assert all(c.overrides_dict.get("mb.ilqg_replan_every") == 10 for c in paper if "ilqg" in c.method)  # MPC
     local = EXPERIMENTS["fig_3_4"].cells("local")
     eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
-    assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60, "naf-bn0": 200,
-                   "imr-true-bn0": 60, "imr-tvlg-bn0": 60} and len(local) == 24
+    assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "naf-bn0": 200,
+                   "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60, "ilqg_0.5-true-bn0": 100,
+                   "imr_ilqg_0.5-true-bn0": 60} and len(local) == 30
     f34 = EXPERIMENTS["fig_3_4"].cells("paper")
     assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
     assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}

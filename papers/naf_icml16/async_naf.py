@@ -38,7 +38,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from multiprocessing import shared_memory
 from pathlib import Path
@@ -146,9 +146,9 @@ def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str,
                 obs, _ = env.reset()
                 state = agent.episode_start(state)
             if len(rows) >= c.send_every or term or trunc:
-                fields = [np.stack(x) for x in zip(*rows)]
+                fields = [np.stack(x) for x in zip(*rows, strict=True)]
                 out_queue.put({"worker": k, "version": seen, "episodes": int(term or trunc),
-                               **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields))})
+                               **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))})
                 rows = []
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
@@ -159,6 +159,37 @@ def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str,
 # ----------------------------------------------------------------------------------------------
 # Trainer
 # ----------------------------------------------------------------------------------------------
+
+
+def _drain(q, replay, add: Callable, pad: int, host: dict):
+    """Move every chunk waiting in the queue into the replay (padded to ``pad`` rows, the padding masked
+    out); count its env steps, episodes and the sending collector's steps in ``host``."""
+    while True:
+        try:
+            msg = q.get_nowait()
+        except queue_mod.Empty:
+            return replay
+        n = len(msg["reward"])
+        items = {f: np.zeros((pad, *np.shape(msg[f])[1:]), np.float32) for f in replay.data}
+        for f in replay.data:
+            items[f][:n] = msg[f]
+        replay = add(replay, items, (np.arange(pad) < n).astype(np.float32))
+        host["env_steps"] += n
+        host["episodes"] += msg["episodes"]
+        host["steps_by_worker"][msg["worker"]] += n
+
+
+def _report_dead(procs: list, host: dict, name: str, run_dir: Path) -> None:
+    """Record each collector that exited since the last call (``host["dead"]``) in the progress output
+    and the run's status; training goes on."""
+    for k, p in enumerate(procs):
+        if p.exitcode is not None and k not in host["dead"]:
+            host["dead"].append(k)
+            alive = sum(pp.exitcode is None for pp in procs)
+            msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
+                   f"training goes on with {alive} collector(s)")
+            _progress(name, msg)
+            runs.write_status(run_dir, "running", msg)
 
 
 def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Path, seed: int,
@@ -270,27 +301,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
 
     try:
         while host["updates"] < cfg.total_updates:
-            while True:  # drain the queue
-                try:
-                    msg = q.get_nowait()
-                except queue_mod.Empty:
-                    break
-                n = len(msg["reward"])
-                items = {f: np.zeros((pad, *np.shape(msg[f])[1:]), np.float32) for f in replay.data}
-                for f in replay.data:
-                    items[f][:n] = msg[f]
-                replay = add(replay, items, (np.arange(pad) < n).astype(np.float32))
-                host["env_steps"] += n
-                host["episodes"] += msg["episodes"]
-                host["steps_by_worker"][msg["worker"]] += n
-            for k, p in enumerate(procs):
-                if p.exitcode is not None and k not in host["dead"]:
-                    host["dead"].append(k)
-                    alive = sum(pp.exitcode is None for pp in procs)
-                    msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
-                           f"training goes on with {alive} collector(s)")
-                    _progress(name, msg)
-                    runs.write_status(run_dir, "running", msg)
+            replay = _drain(q, replay, add, pad, host)
+            _report_dead(procs, host, name, run_dir)
             if host["env_steps"] < cfg.learning_starts:
                 if all(p.exitcode is not None for p in procs) and q.empty():
                     msg = (f"every collector died before learning_starts = {cfg.learning_starts} transitions arrived "
@@ -400,9 +412,9 @@ def report(root: str | Path = "runs", budget: str = "local", out: str | Path = "
     test return (mean +- sample std over seeds) after 1/3, 2/3 and all of the updates, and the mean test
     return over each third of the evaluations (less noisy than single evaluations) with its 95% bootstrap
     interval over seeds."""
-    from common.report import bootstrap_ci, sample_std
-
     import matplotlib
+
+    from common.report import bootstrap_ci, sample_std
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

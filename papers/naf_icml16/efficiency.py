@@ -143,7 +143,7 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
             "episodes_method_per_seed", "runs_stopped"]
     lines = [",".join(cols)]
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4), squeeze=False)
-    for ax, task in zip(axes[0], task_names):
+    for ax, task in zip(axes[0], task_names, strict=True):
         if (task, base) not in curves:
             continue
         for (t, meth), cs in sorted(curves.items()):
@@ -157,9 +157,9 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
                 f = {"frac": frac, **factor(curves[(task, base)], cs, frac), "runs_stopped": stopped.get((task, meth), 0)}
                 lines.append(",".join([task, meth] + [f"{f[c]:.4g}" if isinstance(f[c], float) else str(f[c])
                                                        for c in cols[2:]]))
-        for frac, ls in zip(fracs, ("--", ":", "-.", (0, (5, 5)))):
+        for i, frac in enumerate(fracs):
             tau = threshold(curves[(task, base)], frac)
-            ax.axhline(tau, ls=ls, c="k", lw=0.8, label=f"tau = {tau:.2f} ({frac:g} of {base}'s gain)")
+            ax.axhline(tau, ls=("--", ":", "-.")[i % 3], c="k", lw=0.8, label=f"tau = {tau:.2f} ({frac:g} of {base}'s gain)")
         ax.set_title(task)
         ax.set_xlabel("training episodes")
         ax.set_ylabel("test return")

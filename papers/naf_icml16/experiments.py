@@ -240,10 +240,11 @@ def _episodes(task: str, n: int) -> dict:
 # "imr-tvlg-off20": imagination off after 20 episodes (3.3.3's switch-off; 20 is ours, chosen after the local
 # imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25). "-bn0":
 # batch norm off (a diagnostic against 3.3.2's fixed "on": with it, plain NAF's Q diverged after ~60k updates).
-# Fig. 3.4a's iLQG-mixing columns run with batch norm off only (their batch-norm-on baselines diverge), iLQG-0.5
-# for 100 episodes (one iLQG plan of 10 iterations costs ~16 s here, half the episodes plan).
-_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "imr-nn": 60,
-                           "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60,
+# Fig. 3.4a's iLQG-mixing columns and the NN model run with batch norm off only (with it, every imagination run's
+# Q diverged within 20-30 episodes), iLQG-0.5 for 100 episodes (one iLQG plan of 10 iterations costs ~16 s here,
+# half the episodes plan).
+_FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60,
+                           "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60,
                            "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
@@ -274,7 +275,7 @@ _TABLE_3_3 = {"reacher": ((-0.488, 740), (-0.449, 670), (-0.448, 450), (-0.426, 
               "canada2d": ((-6.23, 1970), (-6.23, 1580), (-5.89, 570), (-5.88, 140), (-12.0, 210)),
               "cheetah": ((7.00, 580), (7.10, 1080), (7.36, 590), (7.29, 740), (6.43, 390))}
 TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
-                     for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row)}
+                     for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row, strict=True)}
 
 # Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
 # (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 3 seeds; run

@@ -52,7 +52,19 @@ import numpy as np
 from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
-from common.loop import BASE_COLUMNS, DivergedError, LoopConfig, _action_map, _hms, _progress, evaluate, flat_obs, open_run
+from common.loop import (
+    BASE_COLUMNS,
+    DivergedError,
+    LoopConfig,
+    _action_map,
+    _hms,
+    _progress,
+    _zeros,
+    evaluate,
+    flat_obs,
+    open_run,
+    scan_batches,
+)
 from common.noise import KINDS
 from common.replay import replay_add, replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from common.tvlg import TVLGConfig
@@ -196,11 +208,8 @@ def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...]) -> Step
         if n_real:
             parts.append(jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(kr, n_real)))
         batches = parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *parts)
-        st, ms = jax.lax.scan(agent.update, carry.agent, batches)
-        msum = {k: carry.msum[k] + jnp.nansum(ms[k]) for k in metric_names}
-        mcount = {k: carry.mcount[k] + jnp.sum(jnp.isfinite(ms[k])) for k in metric_names}
-        healthy = carry.healthy & jnp.all(jnp.stack([jnp.all(jnp.isfinite(ms[k])) for k in agent.health_metrics]))
-        return carry._replace(agent=st, key=key, healthy=healthy, msum=msum, mcount=mcount), healthy
+        out = scan_batches(agent, metric_names, carry._replace(key=key), batches)
+        return out, out.healthy
 
     def act(carry: MBCarry, obs, random: bool):
         st, key = carry.agent, carry.key
@@ -243,10 +252,6 @@ def _inverse_action_map(space: gym.spaces.Box) -> Callable[[np.ndarray], np.ndar
 
 def _batch_policy(greedy, agent_state, obs: np.ndarray) -> np.ndarray:
     return np.asarray(greedy(agent_state, obs))
-
-
-def _zeros(names) -> dict:
-    return {k: jnp.zeros((), jnp.float32) for k in names}
 
 
 # ----------------------------------------------------------------------------------------------
