@@ -192,7 +192,8 @@ class FiniteDiff:
     dynamics_eps: float = hp(1e-6, lo=0.0, lo_open=True)  # = TrueDynamics.linearize's mjd_transitionFD eps
     reward_eps: float = hp(1e-4, lo=0.0, lo_open=True)  # ours: ~ machine-eps^(1/4), the usual step for 2nd differences
     # task rewards (task_dynamics): "chain" expands the reward as a function of (s, a, s') and chains it with the
-    # linearized dynamics (iLQG's first-order dynamics; ~10x cheaper), "simulate" differences whole simulator steps
+    # linearized dynamics (iLQG's first-order dynamics; make bench section 8: 2.4-6.9x cheaper on cartpole, reacher,
+    # gripper, 1.7x dearer on cheetah, whose reward also reads s), "simulate" differences whole simulator steps
     task_reward: str = hp("chain", choices=("chain", "simulate"))
 
     def __post_init__(self):

@@ -26,6 +26,11 @@ same run on the same machine:
               critic steps per iteration): seconds per policy iteration split into sampling,
               critic fitting and the TRPO step for TRPO, Q-Prop and IPG-nu=0.2 (beta != pi),
               beside the env-alone time of 5,000 steps and the us per critic Adam step.
+7b. ``ch3mb`` chapter 3's Algorithm 2 on the single-target reacher: time per env step of plain NAF
+              (model-based settings) vs imagination rollouts under the true and the TVLG model.
+8. ``ilqg``   one time step of iLQG's expansion on the true dynamics (cartpole, reacher, gripper,
+              cheetah): dynamics Jacobians and the reward expansion, chained vs differencing whole
+              simulator steps, beside one ``simulate`` step.
 
 Medians over interleaved repeats keep the numbers usable on a shared machine; the load average
 is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread options
@@ -36,6 +41,7 @@ measures one core).
     python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores, + ch5)
     python -m verify.bench --quick               # smoke check (~1 minute, + ch5)
     python -m verify.bench --sections ch4          # chapter 4 alone (~2 minutes)
+    python -m verify.bench --sections ilqg         # iLQG expansions (~1 minute)
     python -m verify.bench --sections ch5 --quick  # chapter 5 alone (~2.5 CPU-minutes: 3-5 minutes on 2 busy cores)
     python -m verify.bench --preset cleanrl --sections loop --out bench.json
 """
@@ -67,7 +73,7 @@ from common.replay import replay_init, transition_spec
 
 TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
-SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5", "ch4", "ch3mb")
+SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5", "ch4", "ch3mb", "ilqg")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
 # machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
 CLEANRL_REF_SPS = (214.0, 240.0)
@@ -690,6 +696,51 @@ def print_ch3mb(res: dict) -> None:
           flush=True)
 
 
+ILQG_TASKS = ("cartpole", "reacher", "gripper", "cheetah")
+
+
+def ilqg_section(dur: Durations) -> dict:
+    """One time step of an iLQG expansion on the true dynamics (``common.ilqg.task_dynamics``) after a few random
+    steps: the dynamics Jacobians (``mjd_transitionFD``), and the reward's quadratic expansion chained through
+    them (``task_reward = "chain"``) vs central differences of whole simulator steps (``"simulate"``); baseline:
+    one ``simulate`` step. Medians of ``dur.rounds`` calls, alternating the two expansions."""
+    from common import ilqg as L
+
+    out = {}
+    for name in ILQG_TASKS:
+        _progress(f"ilqg expansion: {name}")
+        env = tasks.make(name, seed=0)
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(0.5 * env.action_space.sample())
+        s, a = env.get_state(), 0.3 * np.ones(env.model.nu)
+        chain, sim = L.task_dynamics(env, L.FiniteDiff()), L.task_dynamics(env, L.FiniteDiff(task_reward="simulate"))
+        t = {"step": [], "linearize": [], "chain": [], "simulate": []}
+        for _ in range(dur.rounds):
+            t["step"].append(_time_call(chain.step, s, a))
+            t["linearize"].append(_time_call(chain.linearize, s, a))
+            t["chain"].append(_time_call(chain.quadratize, s, a))
+            t["simulate"].append(_time_call(sim.quadratize, s, a))
+        med = {k: _median(v) for k, v in t.items()}
+        out[name] = {**{f"{k}_s": v for k, v in med.items()}, "tangent": env.tangent_size, "act_dim": env.model.nu,
+                     "reads_state": env.reward_reads_state, "simulate_over_chain": med["simulate"] / med["chain"]}
+    return out
+
+
+def print_ilqg(res: dict) -> None:
+    ts = list(res)
+    g = lambda f: [f(res[n]) for n in ts]  # noqa: E731
+    rows = [["tangent dim + action dim", *g(lambda r: f"{r['tangent']} + {r['act_dim']}")],
+            ["reward reads the state before the step", *g(lambda r: "yes" if r["reads_state"] else "no")],
+            ["ms: one simulate step (baseline)", *g(lambda r: f"{1e3 * r['step_s']:.2f}")],
+            ["ms: dynamics Jacobians (mjd_transitionFD)", *g(lambda r: f"{1e3 * r['linearize_s']:.2f}")],
+            ["ms: reward expansion, chained", *g(lambda r: f"{1e3 * r['chain_s']:.1f}")],
+            ["ms: reward expansion, differencing simulate", *g(lambda r: f"{1e3 * r['simulate_s']:.1f}")],
+            ["differencing simulate / chained", *g(lambda r: f"{r['simulate_over_chain']:.1f}x")]]
+    print(_table("8. iLQG expansion of one time step on the true dynamics (common.ilqg.task_dynamics)", ["", *ts], rows),
+          flush=True)
+
+
 def _table(title: str, header: list[str], rows: list[list[str]], note: str = "") -> str:
     cols = [header, *rows]
     widths = [max(len(r[i]) for r in cols) for i in range(len(header))]
@@ -867,6 +918,9 @@ def main(argv: list[str] | None = None) -> dict:
     if "ch3mb" in sections:
         out["ch3mb"] = ch3mb_section(dur)
         print_ch3mb(out["ch3mb"])
+    if "ilqg" in sections:
+        out["ilqg"] = ilqg_section(dur)
+        print_ilqg(out["ilqg"])
 
     out["runtime_s"] = time.perf_counter() - t_start
     out["load_avg_1m_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None

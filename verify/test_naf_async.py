@@ -71,7 +71,7 @@ def test_async_naf_learns_cartpole(tmp_path):
     m = _metrics(tmp_path)
     # First row: the untrained policy (a uniform-random agent scores -2.15, Table 3.2: -2.1).
     assert m["updates"][0] == 0 and m["eval_return"][-2:].max() > m["eval_return"][0] + 0.4, (
-        m["eval_return"], m["updates_per_s"])
+        m["eval_return"], m["updates_per_s"], m["env_steps"])
 
 
 def test_bad_settings_are_named():
