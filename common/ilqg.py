@@ -608,7 +608,8 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     derivative here: with ``fd.task_reward = "chain"`` (default) its expansion is
     :func:`chained_quadratize` of ``env.transition_rewards`` (differences of the reward function alone,
     chained with the Jacobians), with ``"simulate"`` central differences of whole ``simulate`` steps (exact
-    second order, ~10x the cost: ~2 n^2 simulator steps per time step, ``n = 2 nv + na + da``); both step
+    second order: ~2 n^2 simulator steps per time step, ``n = 2 nv + na + da``; ``make bench`` section 8:
+    2.4-6.9x the cost on cartpole, reacher and gripper, 0.6x on the cheetah, whose reward reads ``s``); both step
     ``fd.reward_eps``. The goal of a goal-conditioned task is part of the state (``data.userdata`` /
     mocap), so it stays fixed.
     """

@@ -212,6 +212,8 @@ def test_transition_rewards_equal_simulated_rewards_and_leave_episode_untouched(
         assert not np.allclose(shuffled, got), "a state-reading reward must depend on the state before the step"
     else:
         np.testing.assert_array_equal(shuffled, got)
+    with pytest.raises(ValueError, match="5 next states"):
+        env.transition_rewards(prev, acts, nxt[:5])
 
 
 

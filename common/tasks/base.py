@@ -680,9 +680,10 @@ class MujocoTask(TrueDynamics, gymnasium.Env):
         ``states[i]``. Equals ``simulate``'s reward where ``next_states[i]`` is the true successor (both read
         the same fields after ``mj_kinematics`` / ``mj_forward``). The running episode is untouched."""
         actions = np.asarray(actions, np.float64)
-        if actions.ndim != 2 or actions.shape[1] != self.model.nu or len(states) != len(actions) != len(next_states):
+        if actions.ndim != 2 or actions.shape[1] != self.model.nu or not len(states) == len(actions) == len(next_states):
             raise ValueError(f"transition_rewards: need states (m, {self.state_size}), actions (m, {self.model.nu}), "
-                             f"next_states (m, {self.state_size}); got actions {actions.shape}")
+                             f"next_states (m, {self.state_size}); got {len(states)} states, actions {actions.shape}, "
+                             f"{len(next_states)} next states")
         backup = self._scratch_data("simulate")
         mujoco.mj_copyData(backup, self.model, self.data)
         reads = self.reward_reads_state
