@@ -192,7 +192,7 @@ class FiniteDiff:
     dynamics_eps: float = hp(1e-6, lo=0.0, lo_open=True)  # = TrueDynamics.linearize's mjd_transitionFD eps
     reward_eps: float = hp(1e-4, lo=0.0, lo_open=True)  # ours: ~ machine-eps^(1/4), the usual step for 2nd differences
     # task rewards (task_dynamics): "chain" expands the reward as a function of (s, a, s') and chains it with the
-    # linearized dynamics (iLQG's first-order dynamics; make bench section 8: 2.4-6.9x cheaper on cartpole, reacher,
+    # linearized dynamics (iLQG's first-order dynamics; make bench section 8: 2.8-6.9x cheaper on cartpole, reacher,
     # gripper, 1.7x dearer on cheetah, whose reward also reads s), "simulate" differences whole simulator steps
     task_reward: str = hp("chain", choices=("chain", "simulate"))
 
@@ -609,7 +609,7 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     :func:`chained_quadratize` of ``env.transition_rewards`` (differences of the reward function alone,
     chained with the Jacobians), with ``"simulate"`` central differences of whole ``simulate`` steps (exact
     second order: ~2 n^2 simulator steps per time step, ``n = 2 nv + na + da``; ``make bench`` section 8:
-    2.4-6.9x the cost on cartpole, reacher and gripper, 0.6x on the cheetah, whose reward reads ``s``); both step
+    2.8-6.9x the cost on cartpole, reacher and gripper, 0.6x on the cheetah, whose reward reads ``s``); both step
     ``fd.reward_eps``. The goal of a goal-conditioned task is part of the state (``data.userdata`` /
     mocap), so it stays fixed.
     """
