@@ -41,7 +41,7 @@ measures one core).
     python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores, + ch5)
     python -m verify.bench --quick               # smoke check (~1 minute, + ch5)
     python -m verify.bench --sections ch4          # chapter 4 alone (~2 minutes)
-    python -m verify.bench --sections ilqg         # iLQG expansions (~1 minute)
+    python -m verify.bench --sections ilqg         # iLQG expansions (~20 s)
     python -m verify.bench --sections ch5 --quick  # chapter 5 alone (~2.5 CPU-minutes: 3-5 minutes on 2 busy cores)
     python -m verify.bench --preset cleanrl --sections loop --out bench.json
 """

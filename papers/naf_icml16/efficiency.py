@@ -18,7 +18,7 @@ method whose seeds peak at different times (or fall back, as a diverging Q-funct
 
     python -m papers.naf_icml16.efficiency fig_3_4 --budget local                       # all methods vs naf
     python -m papers.naf_icml16.efficiency fig_3_4 --budget local --base naf-bn0 \
-        --methods imr-true-bn0,imr-tvlg-bn0,ilqg_0.5-true-bn0,imr_ilqg_0.5-true-bn0       # batch norm off
+        --methods imr-true-bn0,imr-tvlg-bn0,imr-nn-bn0,ilqg_0.5-true-bn0,imr_ilqg_0.5-true-bn0  # batch norm off
     (write fig_3_4_efficiency[_base-naf-bn0].{csv,png} to --out, default papers/naf_icml16/results;
     a row per threshold, --fracs 0.5,0.9 by default)
 """
@@ -153,7 +153,9 @@ def report(experiment: str, budget: str, root: str | Path = "runs", out: str | P
             ys = np.stack([np.asarray(c[1][: len(e)], float) for c in cs])
             ax.plot(e, r, label=f"{meth} ({len(cs)} seeds)")
             ax.fill_between(e, ys.min(0), ys.max(0), alpha=0.15)
-            for frac in fracs if meth != base else ():
+            if meth == base:
+                continue
+            for frac in fracs:
                 f = {"frac": frac, **factor(curves[(task, base)], cs, frac), "runs_stopped": stopped.get((task, meth), 0)}
                 lines.append(",".join([task, meth] + [f"{f[c]:.4g}" if isinstance(f[c], float) else str(f[c])
                                                        for c in cols[2:]]))
