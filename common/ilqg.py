@@ -187,12 +187,13 @@ class MPCConfig:
 
 @dataclass(frozen=True)
 class FiniteDiff:
-    """Central finite-difference steps for :func:`make_system` (units of the tangent coordinates)."""
+    """Central finite-difference steps for :func:`make_system` (units of the tangent coordinates) and how
+    :func:`task_dynamics` expands a task's reward. All ours: the thesis gives no numerical details of iLQG."""
 
     dynamics_eps: float = hp(1e-6, lo=0.0, lo_open=True)  # = TrueDynamics.linearize's mjd_transitionFD eps
     reward_eps: float = hp(1e-4, lo=0.0, lo_open=True)  # ours: ~ machine-eps^(1/4), the usual step for 2nd differences
     # task rewards (task_dynamics): "chain" expands the reward as a function of (s, a, s') and chains it with the
-    # linearized dynamics (iLQG's first-order dynamics; make bench section 8: 2.8-6.9x cheaper on cartpole, reacher,
+    # linearized dynamics (iLQG's first-order dynamics; make bench section 8: 2.9-7.7x cheaper on cartpole, reacher,
     # gripper, 1.7x dearer on cheetah, whose reward also reads s), "simulate" differences whole simulator steps
     task_reward: str = hp("chain", choices=("chain", "simulate"))
 
@@ -609,7 +610,7 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     :func:`chained_quadratize` of ``env.transition_rewards`` (differences of the reward function alone,
     chained with the Jacobians), with ``"simulate"`` central differences of whole ``simulate`` steps (exact
     second order: ~2 n^2 simulator steps per time step, ``n = 2 nv + na + da``; ``make bench`` section 8:
-    2.8-6.9x the cost on cartpole, reacher and gripper, 0.6x on the cheetah, whose reward reads ``s``); both step
+    2.9-7.7x the cost on cartpole, reacher and gripper, 0.6x on the cheetah, whose reward reads ``s``); both step
     ``fd.reward_eps``. The goal of a goal-conditioned task is part of the state (``data.userdata`` /
     mocap), so it stays fixed.
     """
@@ -620,15 +621,23 @@ def task_dynamics(env: Any, fd: FiniteDiff) -> System:
     def reward(s, a):
         return float(env.simulate(s, np.asarray(a, np.float64)[None])[2][0])
 
-    rk4 = env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
-    linearize = None if rk4 else (lambda s, a: env.linearize(s, np.asarray(a, np.float64), coords="state"))
+    if env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+        jacobians = lambda s, a: fd_linearize(step, s, a, fd.dynamics_eps, env.state_perturb, env.state_difference)
+    else:
+        jacobians = lambda s, a: env.linearize(s, np.asarray(a, np.float64), coords="state")
+    last: dict = {}
+
+    def linearize(s, a):  # expand() asks for (A, B) and then the chained reward at the same (s, a): compute once
+        key = (np.asarray(s, np.float64).tobytes(), np.asarray(a, np.float64).tobytes())
+        if last.get("key") != key:
+            last.update(key=key, value=jacobians(s, a))
+        return last["value"]
+
     quadratize = None
     if fd.task_reward == "chain":
-        jac = linearize or (lambda s, a: fd_linearize(step, s, a, fd.dynamics_eps, env.state_perturb,
-                                                      env.state_difference))
 
         def quadratize(s, a):
-            return chained_quadratize(env.transition_rewards, s, a, step(s, a), *jac(s, a), fd.reward_eps,
+            return chained_quadratize(env.transition_rewards, s, a, step(s, a), *linearize(s, a), fd.reward_eps,
                                       env.state_perturb, env.reward_reads_state)
 
     bounds = (env.action_space.low, env.action_space.high)

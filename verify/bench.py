@@ -30,7 +30,8 @@ same run on the same machine:
               (model-based settings) vs imagination rollouts under the true and the TVLG model.
 8. ``ilqg``   one time step of iLQG's expansion on the true dynamics (cartpole, reacher, gripper,
               cheetah): dynamics Jacobians and the reward expansion, chained vs differencing whole
-              simulator steps, beside one ``simulate`` step.
+              simulator steps, beside one ``simulate`` step; and one whole 10-iteration plan on the
+              single-target reacher with each expansion.
 
 Medians over interleaved repeats keep the numbers usable on a shared machine; the load average
 is printed with the machine line. Threads: with jax 0.10.2 the XLA_FLAGS thread options
@@ -41,7 +42,7 @@ measures one core).
     python -m verify.bench                       # everything, both presets (~4 minutes on 2 cores, + ch5)
     python -m verify.bench --quick               # smoke check (~1 minute, + ch5)
     python -m verify.bench --sections ch4          # chapter 4 alone (~2 minutes)
-    python -m verify.bench --sections ilqg         # iLQG expansions (~20 s)
+    python -m verify.bench --sections ilqg         # iLQG expansions and plans (~1 minute)
     python -m verify.bench --sections ch5 --quick  # chapter 5 alone (~2.5 CPU-minutes: 3-5 minutes on 2 busy cores)
     python -m verify.bench --preset cleanrl --sections loop --out bench.json
 """
@@ -50,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
 import platform
 import sys
@@ -702,8 +704,9 @@ ILQG_TASKS = ("cartpole", "reacher", "gripper", "cheetah")
 def ilqg_section(dur: Durations) -> dict:
     """One time step of an iLQG expansion on the true dynamics (``common.ilqg.task_dynamics``) after a few random
     steps: the dynamics Jacobians (``mjd_transitionFD``), and the reward's quadratic expansion chained through
-    them (``task_reward = "chain"``) vs central differences of whole simulator steps (``"simulate"``); baseline:
-    one ``simulate`` step. Medians of ``dur.rounds`` calls, alternating the two expansions."""
+    them (``task_reward = "chain"``; given the Jacobians, which ``task_dynamics`` computes once per time step
+    for both) vs central differences of whole simulator steps (``"simulate"``); baseline: one ``simulate``
+    step. Medians of ``dur.rounds`` calls, alternating the two expansions."""
     from common import ilqg as L
 
     out = {}
@@ -718,27 +721,42 @@ def ilqg_section(dur: Durations) -> dict:
         t = {"step": [], "linearize": [], "chain": [], "simulate": []}
         for _ in range(dur.rounds):
             t["step"].append(_time_call(chain.step, s, a))
-            t["linearize"].append(_time_call(chain.linearize, s, a))
+            t["linearize"].append(_time_call(functools.partial(env.linearize, coords="state"), s, a))  # uncached
             t["chain"].append(_time_call(chain.quadratize, s, a))
             t["simulate"].append(_time_call(sim.quadratize, s, a))
         med = {k: _median(v) for k, v in t.items()}
         out[name] = {**{f"{k}_s": v for k, v in med.items()}, "tangent": env.tangent_size, "act_dim": env.model.nu,
                      "reads_state": env.reward_reads_state, "simulate_over_chain": med["simulate"] / med["chain"]}
+    # A whole plan as Algorithm 2's iLQG episodes run it (10 iterations, mb_loop's default), from zero actions
+    # over one single-target reacher episode; once per reward expansion (tens of seconds each).
+    env = tasks.make("reacher", seed=0, single_target=True)
+    env.reset(seed=0)
+    s0, zeros = env.get_state(), np.zeros((env.horizon, env.model.nu))
+    for mode in ("chain", "simulate"):
+        _progress(f"ilqg plan: reacher_single, {mode}")
+        system = L.task_dynamics(env, L.FiniteDiff(task_reward=mode))
+        t0 = time.perf_counter()
+        res = L.ilqg(system, s0, zeros, L.ILQGConfig(iterations=10))
+        out[f"plan_{mode}"] = {"s": time.perf_counter() - t0, "returns": [float(r) for r in res.returns]}
     return out
 
 
 def print_ilqg(res: dict) -> None:
-    ts = list(res)
+    ts = [n for n in res if not n.startswith("plan_")]
     g = lambda f: [f(res[n]) for n in ts]  # noqa: E731
     rows = [["tangent dim + action dim", *g(lambda r: f"{r['tangent']} + {r['act_dim']}")],
             ["reward reads the state before the step", *g(lambda r: "yes" if r["reads_state"] else "no")],
             ["ms: one simulate step (baseline)", *g(lambda r: f"{1e3 * r['step_s']:.2f}")],
             ["ms: dynamics Jacobians (mjd_transitionFD)", *g(lambda r: f"{1e3 * r['linearize_s']:.2f}")],
-            ["ms: reward expansion, chained", *g(lambda r: f"{1e3 * r['chain_s']:.1f}")],
+            ["ms: reward expansion, chained (given the Jacobians)", *g(lambda r: f"{1e3 * r['chain_s']:.1f}")],
             ["ms: reward expansion, differencing simulate", *g(lambda r: f"{1e3 * r['simulate_s']:.1f}")],
             ["differencing simulate / chained", *g(lambda r: f"{r['simulate_over_chain']:.1f}x")]]
-    print(_table("8. iLQG expansion of one time step on the true dynamics (common.ilqg.task_dynamics)", ["", *ts], rows),
-          flush=True)
+    c, m = res["plan_chain"], res["plan_simulate"]
+    note = (f"one 10-iteration iLQG plan over a 100-step single-target reacher episode from zero actions: chained "
+            f"{c['s']:.1f} s, differencing simulate {m['s']:.1f} s; return {c['returns'][0]:.3f} -> "
+            f"{c['returns'][-1]:.3f} (chained) / {m['returns'][-1]:.3f}")
+    print(_table("8. iLQG expansion of one time step on the true dynamics (common.ilqg.task_dynamics)", ["", *ts], rows,
+                 note=note), flush=True)
 
 
 def _table(title: str, header: list[str], rows: list[list[str]], note: str = "") -> str:

@@ -406,7 +406,8 @@ def test_chained_reward_expansion_is_exact_under_linear_dynamics():
 def test_chained_task_reward_expansion_matches_differencing_simulate():
     """On the ch3 reacher (reward of the next state) and cheetah (reads the state before the step too), the
     chained expansion's gradient equals central differences through whole simulator steps; on the reacher
-    (smooth, no contacts) the Hessians agree to 1% (measured 0.13%: the dynamics' curvature is small)."""
+    (smooth, no contacts) the Hessians agree to 1% (measured 0.13%: the dynamics' curvature is small); the
+    Jacobians linearize returns (computed once per (s, a) for both expansions) are env.linearize's."""
     from common import tasks
 
     for name, hess_tol in (("reacher", 1e-2), ("cheetah", None)):
@@ -420,3 +421,9 @@ def test_chained_task_reward_expansion_matches_differencing_simulate():
         np.testing.assert_allclose(gc, gs, atol=1e-6 * np.abs(gs).max())
         if hess_tol is not None:
             np.testing.assert_allclose(Hc, Hs, atol=hess_tol * np.abs(Hs).max())
+    # the Jacobians that linearize and the chained quadratize share are those of the (s, a) asked for
+    system = L.task_dynamics(env, L.FiniteDiff())
+    s2 = env.simulate(s, a[None])[0][0]
+    for x, u in ((s, a), (s2, a), (s2, -a), (s, a)):
+        for got, ref in zip(system.linearize(x, u), env.linearize(x, u, coords="state"), strict=True):
+            np.testing.assert_array_equal(got, ref)

@@ -241,7 +241,7 @@ def _episodes(task: str, n: int) -> dict:
 # imr runs' Q estimates turned positive -- impossible with rewards <= 0 -- from about episode 25). "-bn0":
 # batch norm off (a diagnostic against 3.3.2's fixed "on": with it, plain NAF's Q diverged after ~60k updates).
 # Fig. 3.4a's iLQG-mixing columns and the NN model run with batch norm off only (with it, every imagination run's
-# Q diverged within 20-30 episodes), iLQG-0.5 for 100 episodes (one iLQG plan of 10 iterations costs ~16 s here,
+# Q diverged within 20-30 episodes), iLQG-0.5 for 100 episodes (one iLQG plan of 10 iterations costs ~15 s here,
 # half the episodes plan).
 _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60,
                            "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60,

@@ -22,10 +22,10 @@ linear-Gaussian controller (Eq. 2.10 / the KL step) with no extra noise.
 Cost of iLQG exploration (``make bench`` section 8, idle 2-core VM): one expansion's reward part
 (``common.ilqg.task_dynamics``: central differences of the task's reward of the transition, chained with
 the ``mjd_transitionFD`` Jacobians) costs ~4 ms per time step on cartpole, ~14 ms on reacher and ~0.2 s
-on gripper, so one iLQG plan of 10 iterations over a 100-step reacher episode takes ~16 s (the
+on gripper, so one iLQG plan of 10 iterations over a 100-step reacher episode takes ~15 s (the
 episode's 500 NAF updates well under a second); MPC multiplies this by the replans (``T / k``, each over
 ``mpc_horizon`` steps). Differencing whole simulator steps instead (``fd.task_reward = "simulate"``) costs
-2.8-6.9x that on these tasks. The TVLG KL step expands the model-step reward once per window, differencing
+2.9-7.7x that on these tasks (a plan ~44 s). The TVLG KL step expands the model-step reward once per window, differencing
 whole model steps (~2 s on reacher, ~60 s on gripper). So iLQG mixing is an option (``ilqg_fraction = 0``
 by default).
 
