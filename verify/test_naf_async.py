@@ -63,14 +63,18 @@ def test_resume_after_a_crash_continues_from_the_checkpoint(tmp_path):
 
 def test_async_naf_learns_cartpole(tmp_path):
     # One worker at 80 steps/s and the trainer capped at 400 updates/s (the thesis's 20 Hz / 100 Hz x 4):
-    # 5 updates per collected step while the trainer keeps up, as in the synchronous test_naf_train
-    # (15,000 updates, 3,000 steps).
-    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=16_000, eval_every=4_000, time_scale=4.0,
+    # 5 updates per collected step while the trainer keeps up, as in the synchronous loop (I = 5).
+    # 45,000 updates take in ~10,000 env steps: the synchronous table_3_2 cartpole runs (3 seeds) score
+    # -1.32 or better at one of 8,000 / 9,000 / 10,000 steps, from -1.99 to -2.24 untrained; at ~4,000
+    # steps (the old length of this test) they were still within noise of the start, and arrival order
+    # makes an async run a different draw every time.
+    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=45_000, eval_every=5_000, time_scale=4.0,
                       learning_starts=1_000, eval_episodes=5, progress_every_s=0.0)
     run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0)
     m = _metrics(tmp_path)
     # First row: the untrained policy (a uniform-random agent scores -2.15, Table 3.2: -2.1).
-    assert m["updates"][0] == 0 and m["eval_return"][-2:].max() > m["eval_return"][0] + 0.4, (
+    best_late = m["eval_return"][-3:].max()
+    assert m["updates"][0] == 0 and best_late > m["eval_return"][0] + 0.4 and best_late > -1.6, (
         m["eval_return"], m["updates_per_s"], m["env_steps"])
 
 

@@ -259,14 +259,16 @@ _FIG_3_4_GRIDS = {
                   exclude=(("gripper_single", "ilqg_0.5-true"), ("gripper_single", "imr_ilqg_0.5-true"))),
 }
 # Table 3.3: true dynamics, MPC exploration (3.3.2 "we therefore run iLQG with replanning"; replanning
-# every 10 steps over a 20-step plan: ours, the thesis gives neither). Local: the two cheapest columns on reacher.
+# every 10 steps over a 20-step plan: ours, the thesis gives neither). Local: the two cheapest columns ("-" and
+# "ImR") on the random-target reacher, batch norm off (with it on, fig_3_4's imagination runs' Q diverged within
+# 20-30 episodes); NAF 300 episodes, ImR 100.
 _MPC = {"mb.ilqg_replan_every": 10}
 _TABLE_3_3_METHODS = ("naf", "ilqg_0.5-true", "imr-true", "imr_ilqg_0.5-true", "imr_ilqg_1-true")
 _TABLE_3_3_GRIDS = {
     "smoke": Grid(("reacher",), ("naf", "imr-true"), (0,), overrides=_MB_SMOKE),
-    "local": Grid(("reacher",), ("naf", "imr-true"), (0, 1, 2),
+    "local": Grid(("reacher",), ("naf-bn0", "imr-true-bn0"), (0, 1, 2),
                   task_overrides={"reacher": loop_overrides("local", "reacher")},
-                  method_overrides={"naf": _episodes("reacher", 300), "imr-true": _episodes("reacher", 100)}),
+                  method_overrides={"naf-bn0": _episodes("reacher", 300), "imr-true-bn0": _episodes("reacher", 100)}),
     "paper": _grid("paper", ("reacher", "canada2d", "cheetah"), _TABLE_3_3_METHODS, (0, 1, 2, 3, 4),
                    method_overrides={m: _MPC for m in _TABLE_3_3_METHODS if "ilqg" in m}),
 }
