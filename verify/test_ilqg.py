@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg
 
 from common import ilqg as L
-from common.tvlg import TVLGConfig, fit_tvlg, tvlg_step
+from common.tvlg import GMM, TVLGConfig, fit_gmm, fit_prior, fit_tvlg, gmm_log_likelihood, niw_prior, tvlg_step
 
 # ----------------------------------------------------------------------------------------------
 # Random LQR problems (reward form) and an independent cost-form Riccati recursion
@@ -283,6 +283,79 @@ def test_tvlg_ridge_handles_deterministic_start():
     pred = tvlg_step(fit, 0, s0, np.zeros(2), None)
     np.testing.assert_allclose(pred, tvlg_step(true, 0, s0, np.zeros(2), None), atol=0.1)
     assert np.abs(fit.F[1:] - true.F[1:]).max() < 0.2
+
+
+def test_fit_gmm_finds_separated_clusters():
+    """EM (the TVLG prior's mixture) on three well-separated 4-d Gaussians: the fitted means and mixing
+    weights match the true ones, and the 3-cluster fit's log-likelihood beats the 1-cluster fit's."""
+    rng = np.random.default_rng(6)
+    means = np.array([[0, 0, 0, 0], [8, 0, 0, 0], [0, 8, 8, 0]], float)
+    sizes = (600, 300, 100)
+    pts = np.concatenate([m + rng.standard_normal((n, 4)) @ (0.3 * np.eye(4) + 0.2 * rng.standard_normal((4, 4)))
+                          for m, n in zip(means, sizes, strict=True)])
+    g = fit_gmm(pts, 3, 100, np.random.default_rng(0))
+    order = [int(np.argmin(np.linalg.norm(g.mu - m, axis=1))) for m in means]
+    assert sorted(order) == [0, 1, 2]
+    np.testing.assert_allclose(g.mu[order], means, atol=0.1)
+    np.testing.assert_allclose(np.exp(g.logmass[order]), np.array(sizes) / 1000, atol=0.01)
+    assert gmm_log_likelihood(g, pts) > gmm_log_likelihood(fit_gmm(pts, 1, 100, np.random.default_rng(0)), pts) + 500
+
+
+def test_gmm_prior_map_estimate():
+    """With a one-cluster prior N(mu_p, S_p) fitted to P points, each step's covariance is the
+    normal-inverse-Wishart MAP (N S_emp + m S_p + N m / (N + m) d d^T) / (N + n0), m = strength,
+    n0 = strength (P - 2 - D) / P, d = mean - mu_p (module docstring; GPS code); conditioning it gives F_t,
+    f_t, N_t. Strength 0 is the plain fit, exactly."""
+    rng = np.random.default_rng(7)
+    true = _random_tvlg(rng, T=3, ds=3, da=2)
+    s, a = _sample(rng, true, 6)
+    D, n, P = 8, 5, 400
+    mu_p, S_p = rng.standard_normal(D), _psd(rng, D, 0.5)
+    prior = GMM(mu_p[None], S_p[None], np.zeros(1), P)
+    cfg = TVLGConfig(prior="gmm", prior_strength=2.0)
+    fit = fit_tvlg(s, a, cfg, prior)
+    for t in range(3):
+        xy = np.concatenate([s[:, t], a[:, t], s[:, t + 1]], 1)
+        mu0, phi, m, n0 = niw_prior(prior, xy, 2.0)
+        np.testing.assert_allclose(mu0, mu_p, rtol=1e-12)
+        np.testing.assert_allclose(phi, 2.0 * S_p, rtol=1e-12)
+        assert m == 2.0 and n0 == pytest.approx(2.0 * (P - 2 - D) / P)
+        mu, emp = xy.mean(0), np.cov(xy.T, bias=True)
+        sig = (6 * emp + 2.0 * S_p + 6 * 2.0 / 8.0 * np.outer(mu - mu_p, mu - mu_p)) / (6 + n0)
+        sxx = sig[:n, :n] + cfg.ridge * np.eye(n)
+        F = sig[n:, :n] @ np.linalg.inv(sxx)
+        np.testing.assert_allclose(fit.F[t], F, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(fit.f[t], mu[n:] - F @ mu[:n], rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(fit.N[t], sig[n:, n:] - F @ sxx @ F.T, rtol=1e-8, atol=1e-10)
+    plain = fit_tvlg(s, a, TVLGConfig())
+    zero = fit_tvlg(s, a, TVLGConfig(prior="gmm", prior_strength=0.0), prior)
+    for k in ("F", "f", "N"):
+        np.testing.assert_array_equal(getattr(zero, k), getattr(plain, k))
+
+
+def test_gmm_prior_rescues_a_fit_from_fewer_trajectories_than_dimensions():
+    """The case the prior is for (Levine & Abbeel 2014): 5 trajectories per fit and 5 dimensions of
+    [s; a], so each step's empirical covariance is singular. On a linear-Gaussian system whose F is the same
+    at every step, the GMM prior fitted to 20 earlier trajectories (all their steps) brings the one-step
+    prediction error on fresh trajectories to less than a third of the plain fit's."""
+    rng = np.random.default_rng(8)
+    T, ds, da = 20, 3, 2
+    one = _random_tvlg(rng, T=1, ds=ds, da=da)
+    F = np.concatenate([0.8 * one.F[:, :, :ds], one.F[:, :, ds:]], 2)
+    true = L.LinearDynamics(np.repeat(F, T, 0), np.repeat(0.1 * one.f, T, 0), np.repeat(one.N, T, 0))
+    history, window, test = (_sample(rng, true, k) for k in (20, 5, 50))
+    cfg = TVLGConfig(prior="gmm")
+
+    def err(fit):
+        s, a = test
+        z = np.concatenate([s[:, :-1], a], 2)
+        pred = np.einsum("tij,ntj->nti", fit.F, z) + fit.f
+        return float(np.sqrt(np.mean(np.sum((pred - s[:, 1:]) ** 2, 2))))
+
+    plain = err(fit_tvlg(*window, cfg.__class__()))
+    with_prior = err(fit_tvlg(*window, cfg, fit_prior(*history, cfg, np.random.default_rng(0))))
+    noise = float(np.sqrt(np.trace(one.N[0])))
+    assert with_prior < plain / 3 and with_prior < 2 * noise, (plain, with_prior, noise)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -110,21 +110,26 @@ def test_stability_table_final_and_worst_late(tmp_path):
 
 
 def test_train_cli_runs_algorithm_2_on_the_single_target_reacher(tmp_path):
-    """``--method imr-tvlg --task reacher_single``: Algorithm 2 with fitted TVLG imagination, NAF with batch norm."""
+    """``--method imr-tvlg-gmm --task reacher_single``: Algorithm 2 with fitted TVLG imagination under the GMM
+    prior (the prior's last real episodes are checkpointed), NAF with batch norm."""
     r = subprocess.run([sys.executable, "papers/naf_icml16/train.py", "--runs-root", str(tmp_path), "--task",
-                        "reacher_single", "--method", "imr-tvlg", "--budget", "smoke", "--mb.rollout-length", "3"],
+                        "reacher_single", "--method", "imr-tvlg-gmm", "--budget", "smoke", "--mb.rollout-length", "3"],
                        cwd=REPO, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    d = tmp_path / "naf_icml16" / "single" / "reacher_single" / "imr-tvlg" / "seed0"
+    d = tmp_path / "naf_icml16" / "single" / "reacher_single" / "imr-tvlg-gmm" / "seed0"
     cfg = runs.read_json(d / "config.json")
     assert cfg["task"] == "reacher" and cfg["task_kwargs"] == {"single_target": True}
     assert cfg["mb"]["model"] == "tvlg" and cfg["mb"]["rollout_length"] == 3 and cfg["agent"]["batch_norm"] is True
+    assert cfg["mb"]["tvlg"]["prior"] == "gmm"
     m = runs.read_metrics(d / "metrics.csv")
     assert m["fictional_updates"][-1] > 0 and (d / "curve.png").exists()
+    arrays, info = runs.latest_checkpoint(d / "checkpoints")  # step 600: 6 episodes, one refit after 5
+    assert info["windows"]["H"] == 6 and arrays["mb/H/0005/states"].shape == (101, arrays["mb/B/0000/states"].shape[1])
 
 
 def test_algorithm_2_and_async_grids():
     from common.config import ConfigError
+    from common.tvlg import TVLGConfig
     from papers.naf_icml16.async_naf import workers_of
     from papers.naf_icml16.experiments import EXPERIMENTS, TABLE_3_3_NUMBERS, base_task, mb_method
 
@@ -132,6 +137,10 @@ def test_algorithm_2_and_async_grids():
     assert mb_method("imr_ilqg_0.5-tvlg") == ("imr_ilqg_0.5", "tvlg", {}, {})
     assert mb_method("imr-tvlg-off20") == ("imr", "tvlg", {"imagination_off_episode": 20}, {})
     assert mb_method("naf-bn0") == ("naf_mb", "true", {}, {"batch_norm": False})
+    assert mb_method("imr-tvlg-gmm-bn0") == ("imr", "tvlg", {"tvlg": TVLGConfig(prior="gmm")}, {"batch_norm": False})
+    for bad in ("imr-true-gmm", "naf-gmm"):
+        with pytest.raises(ConfigError, match="gmm \\(TVLG only\\)"):
+            mb_method(bad)
     with pytest.raises(ConfigError, match="unknown option 'bn2'"):
         mb_method("imr-true-bn2")
     with pytest.raises(ConfigError, match="unknown Algorithm 2 method"):
@@ -148,7 +157,7 @@ def test_algorithm_2_and_async_grids():
     eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
     assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "naf-bn0": 200,
                    "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60, "ilqg_0.5-true-bn0": 100,
-                   "imr_ilqg_0.5-true-bn0": 60} and len(local) == 30
+                   "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60} and len(local) == 33
     f34 = EXPERIMENTS["fig_3_4"].cells("paper")
     assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
     assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}

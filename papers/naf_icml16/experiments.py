@@ -88,7 +88,9 @@ def mb_method(name: str) -> tuple[str, str, dict, dict]:
     """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides, NAFConfig overrides)`` of an Algorithm 2
     method name ``<base>[-<option>...]``: base ``naf`` (NAF alone with the model-based hyperparameters, Table
     3.3's "-") or ``<label>-<model>`` (e.g. ``imr-tvlg``, ``ilqg_0.5-true``); options ``off<N>`` (imagination
-    switched off after N episodes, 3.3.3) and ``bn0`` (batch norm off, against 3.3.2's fixed "on")."""
+    switched off after N episodes, 3.3.3), ``bn0`` (batch norm off, against 3.3.2's fixed "on") and, for TVLG,
+    ``gmm`` (Levine & Abbeel 2014's GMM prior on the fit, ``common.tvlg``; ours, not in the thesis)."""
+    from common.tvlg import TVLGConfig
     from papers.naf_icml16.imagination import MODELS
     from papers.naf_icml16.mb_loop import MB_METHODS
 
@@ -99,15 +101,17 @@ def mb_method(name: str) -> tuple[str, str, dict, dict]:
         label, model, opts = parts[0], parts[1], parts[2:]
     else:
         raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>' with label in "
-                          f"{list(MB_METHODS)} and model in {list(MODELS)}, then options -off<N>, -bn0")
+                          f"{list(MB_METHODS)} and model in {list(MODELS)}, then options -off<N>, -bn0, -gmm")
     mb, agent = {}, {}
     for o in opts:
         if o.startswith("off") and o[3:].isdigit():
             mb["imagination_off_episode"] = int(o[3:])
         elif o == "bn0":
             agent["batch_norm"] = False
+        elif o == "gmm" and model == "tvlg" and parts[0] != "naf":
+            mb["tvlg"] = TVLGConfig(prior="gmm")
         else:
-            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0")
+            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0, gmm (TVLG only)")
     return label, model, mb, agent
 
 
@@ -242,10 +246,11 @@ def _episodes(task: str, n: int) -> dict:
 # batch norm off (a diagnostic against 3.3.2's fixed "on": with it, plain NAF's Q diverged after ~60k updates).
 # Fig. 3.4a's iLQG-mixing columns and the NN model run with batch norm off only (with it, every imagination run's
 # Q diverged within 20-30 episodes), iLQG-0.5 for 100 episodes (one iLQG plan of 10 iterations costs ~15 s here,
-# half the episodes plan).
+# half the episodes plan). "-gmm": TVLG under Levine & Abbeel 2014's GMM prior (ours, common.tvlg), added after the
+# prior-free fit's one-step error came out at 2-5x "no change".
 _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60,
                            "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60,
-                           "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60}
+                           "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
     "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),

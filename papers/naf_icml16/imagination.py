@@ -65,7 +65,7 @@ from common import ilqg as L
 from common.nets import mlp_apply, mlp_init
 from common.replay import Replay, replay_sample
 from common.tasks.base import MujocoTask, state_slice
-from common.tvlg import TVLGConfig, fit_tvlg
+from common.tvlg import TVLGConfig, fit_prior, fit_tvlg
 
 MODELS = ("true", "tvlg", "nn")
 
@@ -194,14 +194,22 @@ class TVLGModel:
         return self.dyn.F.shape[0]
 
     @staticmethod
-    def fit(oracle: TaskOracle, episodes: Sequence[Episode], cfg: TVLGConfig) -> TVLGModel:
-        """``fit_tvlg`` on the episodes of the window (3.2.3: every n episodes, the last nT transitions)."""
-        lengths = {len(e.actions) for e in episodes}
-        if len(lengths) != 1:
-            raise ValueError(f"TVLG needs episodes of one length (fixed horizon); the window has lengths {sorted(lengths)}")
-        x = np.stack([oracle.coords(e.states) for e in episodes])
-        a = np.stack([e.actions for e in episodes])
-        return TVLGModel(fit_tvlg(x, a, cfg))
+    def fit(oracle: TaskOracle, episodes: Sequence[Episode], cfg: TVLGConfig, history: Sequence[Episode] = (),
+            rng: np.random.Generator | None = None) -> TVLGModel:
+        """``fit_tvlg`` on the episodes of the window (3.2.3: every n episodes, the last nT transitions); with
+        ``cfg.prior == "gmm"``, under the GMM prior fitted (initialized by ``rng``) to the real episodes ``history``."""
+        def arrays(eps, what):
+            lengths = {len(e.actions) for e in eps}
+            if len(lengths) != 1:
+                raise ValueError(f"TVLG needs episodes of one length (fixed horizon); the {what} has lengths {sorted(lengths)}")
+            return np.stack([oracle.coords(e.states) for e in eps]), np.stack([e.actions for e in eps])
+
+        prior = None
+        if cfg.prior == "gmm":
+            if rng is None or not history:
+                raise ValueError("TVLGConfig.prior 'gmm' needs the episodes to fit the prior to and an rng")
+            prior = fit_prior(*arrays(history, "prior's history"), cfg, rng)
+        return TVLGModel(fit_tvlg(*arrays(episodes, "window"), cfg, prior))
 
     def predict(self, x: np.ndarray, a: np.ndarray, t: np.ndarray) -> np.ndarray:
         """``F_t [x; a] + f_t`` row by row (``t`` must be < horizon)."""

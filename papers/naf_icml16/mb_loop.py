@@ -87,6 +87,7 @@ from papers.naf_icml16.imagination import (
 from papers.naf_icml16.naf import NAF
 
 METRIC_NAMES = ("loss", "q_mean", "v_mean", "log_l_diag_max")  # = experiments.METRIC_NAMES (NAF's update metrics)
+WINDOWS = ("B", "B_old", "H")  # the episode lists a checkpoint keeps
 MB_COLUMNS = ("fictional_size", "real_updates", "fictional_updates", "imagination_on", "ilqg_episodes", "model_error")
 
 
@@ -310,7 +311,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
     host = {"env_steps": 0, "episodes": 0, "pending_returns": [], "wall_time": 0.0, "next_eval": loop.eval_every,
             "next_ckpt": loop.checkpoint_every, "eval_index": 0, "fict_size": 0, "real_updates": 0,
             "fictional_updates": 0, "ilqg_episodes": 0, "model_error": None, "nn_fitted": False}
-    mb = {"B": [], "B_old": [], "tvlg": None, "kl": None}
+    mb = {"B": [], "B_old": [], "H": [], "tvlg": None, "kl": None}  # H: the TVLG prior's last real episodes
     if has_ckpt:
         arrays, info = runs.latest_checkpoint(ckpt_dir)
         carry, nn_state, rmodel = _restore(carry, nn_state, rmodel, arrays)
@@ -385,7 +386,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
         if cfg.model == "tvlg":
             if mb["tvlg"] is not None:
                 host["model_error"] = one_step_error(mb["tvlg"].predict, oracle, window)
-            mb["tvlg"] = TVLGModel.fit(oracle, window, cfg.tvlg)
+            mb["tvlg"] = TVLGModel.fit(oracle, window, cfg.tvlg, mb["H"], np.random.default_rng([seed, host["episodes"]]))
             if cfg.ilqg_fraction > 0:
                 try:
                     mb["kl"] = tvlg_kl_controller(oracle, mb["tvlg"], window, cfg.kl_eps_per_step, cfg.kl,
@@ -440,6 +441,8 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
             host["pending_returns"].append(ep_return)
             ep_return = 0.0
             mb["B"].append(Episode(np.stack(ep.states), np.stack(ep.actions)))
+            if cfg.model == "tvlg" and cfg.tvlg.prior != "none":
+                mb["H"] = [*mb["H"], mb["B"][-1]][-cfg.tvlg.prior_episodes:]
             if len(mb["B"]) >= cfg.refit_episodes:
                 end_window()
         else:
@@ -521,7 +524,7 @@ def _all_finite(tree) -> bool:
 
 def _windows_to_arrays(mb: dict) -> dict:
     out = {}
-    for w in ("B", "B_old"):
+    for w in WINDOWS:
         for i, e in enumerate(mb[w]):
             out[f"mb/{w}/{i:04d}/states"] = np.asarray(e.states)
             out[f"mb/{w}/{i:04d}/actions"] = np.asarray(e.actions)
@@ -551,7 +554,7 @@ def _save(ckpt_dir: Path, carry: MBCarry, nn_state, rmodel, mb: dict, host: dict
         arrays.update({f"rmodel/{k}": v for k, v in replay_to_host(rmodel).items()})
     info = {"host": {**host, "wall_time": time.perf_counter() - t0},
             "env_rng": env.unwrapped.np_random.bit_generator.state, "mb_rng": rng.bit_generator.state,
-            "windows": {w: len(mb[w]) for w in ("B", "B_old")}}
+            "windows": {w: len(mb[w]) for w in WINDOWS}}
     runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays, info)
 
 
@@ -574,7 +577,7 @@ def _restore(template: MBCarry, nn_state, rmodel, arrays: dict):
 
 def _restore_mb(arrays: dict, info: dict) -> dict:
     mb = {w: [Episode(arrays[f"mb/{w}/{i:04d}/states"], arrays[f"mb/{w}/{i:04d}/actions"])
-              for i in range(info["windows"][w])] for w in ("B", "B_old")}
+              for i in range(info["windows"].get(w, 0))] for w in WINDOWS}
     tv = _sub(arrays, "mb/tvlg/")
     mb["tvlg"] = TVLGModel(L.LinearDynamics(**tv)) if tv else None
     kl = _sub(arrays, "mb/kl/")
