@@ -137,6 +137,8 @@ def fit_prior(states: np.ndarray, actions: np.ndarray, cfg: TVLGConfig, rng: np.
 
 def niw_prior(g: GMM, pts: np.ndarray, strength: float) -> tuple[np.ndarray, np.ndarray, float, float]:
     """``(mu0, Phi, m, n0)`` for the points ``pts`` of one step (module docstring; GPS ``GMM.inference``)."""
+    if g.points <= pts.shape[1] + 2:
+        raise ValueError(f"the GMM prior needs more than D + 2 = {pts.shape[1] + 2} points, it was fitted to {g.points}")
     logw = _log_obs(g, pts)
     logw = logw - _logsumexp(logw, axis=1)
     w = np.exp(_logsumexp(logw, axis=0)[0] - np.log(len(pts)))  # mean responsibility of each cluster

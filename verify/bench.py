@@ -27,7 +27,9 @@ same run on the same machine:
               critic fitting and the TRPO step for TRPO, Q-Prop and IPG-nu=0.2 (beta != pi),
               beside the env-alone time of 5,000 steps and the us per critic Adam step.
 7b. ``ch3mb`` chapter 3's Algorithm 2 on the single-target reacher: time per env step of plain NAF
-              (model-based settings) vs imagination rollouts under the true and the TVLG model.
+              (model-based settings) vs imagination rollouts under the true and the TVLG model; and
+              one TVLG refit (5 episodes) plain vs under the GMM prior (20 episodes), with each
+              fit's one-step error on the next 5 episodes.
 8. ``ilqg``   one time step of iLQG's expansion on the true dynamics (cartpole, reacher, gripper,
               cheetah): dynamics Jacobians and the reward expansion, chained vs differencing whole
               simulator steps, beside one ``simulate`` step; and one whole 10-iteration plan on the
@@ -683,10 +685,45 @@ def ch3mb_section(dur: Durations) -> dict:
         out[name] = {"env_steps_per_s": dur.ch3mb_steps / window, "s_per_env_step": window / dur.ch3mb_steps,
                      "updates_per_env_step": (int(row["real_updates"]) + int(row["fictional_updates"])) / (total - 500),
                      "fictional_size": int(row["fictional_size"])}
+    out["tvlg_fit"] = tvlg_fit_times(dur)
     return out
 
 
+def tvlg_fit_times(dur: Durations) -> dict:
+    """One TVLG refit (``imagination.TVLGModel.fit``) on 5 single-target reacher episodes of smooth random
+    actions (AR(1), coefficient 0.85, innovations 0.3, clipped), plain vs under the GMM prior on the last 20
+    episodes (``TVLGConfig.prior = "gmm"``), medians of ``dur.rounds`` alternating calls over sliding windows;
+    beside them each fit's relative one-step error on the next 5 episodes (1 = predicting no change)."""
+    from common.tvlg import TVLGConfig
+    from papers.naf_icml16.imagination import Episode, TaskOracle, TVLGModel, one_step_error
+
+    env = tasks.make("reacher", seed=0, single_target=True)
+    oracle = TaskOracle(tasks.make("reacher", seed=1, single_target=True))
+    rng = np.random.default_rng(0)
+    eps = []
+    for i in range(20 + 5 + 5 + dur.rounds):
+        env.reset(seed=i)
+        states, actions, a = [env.get_state()], [], np.zeros(env.model.nu)
+        for _ in range(env.horizon):
+            a = np.clip(0.85 * a + 0.3 * rng.standard_normal(env.model.nu), -1.0, 1.0)
+            env.step(a)
+            states.append(env.get_state())
+            actions.append(a.copy())
+        eps.append(Episode(np.stack(states), np.stack(actions)))
+    t = {"none": [], "gmm": []}
+    err = {"none": [], "gmm": []}
+    for r in range(dur.rounds):
+        hist, test = eps[r:r + 20], eps[r + 20:r + 25]
+        for prior in t:
+            t0 = time.perf_counter()
+            model = TVLGModel.fit(oracle, hist[-5:], TVLGConfig(prior=prior), hist, np.random.default_rng(r))
+            t[prior].append(time.perf_counter() - t0)
+            err[prior].append(one_step_error(model.predict, oracle, test))
+    return {f"{p}_{k}": _median(v[p]) for p in t for k, v in (("s", t), ("error", err))}
+
+
 def print_ch3mb(res: dict) -> None:
+    fit = res.pop("tvlg_fit", None)
     ms = list(res)
     g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
     rows = [["env steps/s (imagination on)", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
@@ -694,6 +731,11 @@ def print_ch3mb(res: dict) -> None:
             ["NAF updates per env step (learning on)", *g(lambda r: f"{r['updates_per_env_step']:.1f}")]]
     base = res["naf"]["env_steps_per_s"]
     note = ", ".join(f"{m}: {base / res[m]['env_steps_per_s']:.1f}x plain NAF's time per step" for m in ms if m != "naf")
+    if fit is not None:
+        note += (f". One TVLG refit (5 episodes): plain {1e3 * fit['none_s']:.0f} ms, under the GMM prior (20 episodes) "
+                 f"{fit['gmm_s']:.2f} s ({fit['gmm_s'] / fit['none_s']:.0f}x); one-step error on the next 5 episodes "
+                 f"{fit['none_error']:.2f} plain, {fit['gmm_error']:.2f} with the prior (1 = predicting no change)")
+        res["tvlg_fit"] = fit
     print(_table("7b. Chapter 3, Algorithm 2 on the single-target reacher (l = 10, I = 5)", ["", *ms], rows, note=note),
           flush=True)
 

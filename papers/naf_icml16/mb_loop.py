@@ -31,8 +31,8 @@ by default).
 
 Run folders follow ``common.loop.run``: config.json (agent, mb, loop, seed), metrics.csv (the loop's columns
 plus :data:`MB_COLUMNS`), checkpoints at episode boundaries holding everything needed to continue bitwise
-(agent, R, R_f, the NN model and its data, B, B_old, the fitted TVLG and KL controller, PRNG keys, the
-host generator and the env's ``np_random``), resume.
+(agent, R, R_f, the NN model and its data, B, B_old, the TVLG prior's episodes, the fitted TVLG and KL
+controller, PRNG keys, the host generator and the env's ``np_random``), resume.
 """
 
 from __future__ import annotations
