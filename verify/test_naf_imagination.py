@@ -334,6 +334,27 @@ def test_run_folder_and_bitwise_resume_after_kill(mb_run, tmp_path, monkeypatch)
     assert len(runs.read_json(d / "meta.json")["resumed"]) == 1
 
 
+def test_checkpoint_keeps_the_episode_windows_and_the_prior_history(tmp_path):
+    """B, B_old and the TVLG prior's history H survive a checkpoint round trip exactly (an old checkpoint
+    without H restores an empty H), as do the fitted TVLG model."""
+    rng = np.random.default_rng(0)
+    ep = lambda: Episode(rng.standard_normal((4, 7)), rng.standard_normal((3, 2)))  # noqa: E731
+    mb = {"B": [ep()], "B_old": [ep(), ep()], "H": [ep(), ep(), ep()],
+          "tvlg": TVLGModel(L.LinearDynamics(rng.standard_normal((3, 2, 4)), rng.standard_normal((3, 2)),
+                                                  rng.standard_normal((3, 2, 2)))), "kl": None}
+    info = {"windows": {w: len(mb[w]) for w in mb_loop.WINDOWS}}
+    runs.save_checkpoint(tmp_path, 1, mb_loop._windows_to_arrays(mb), info)
+    arrays, info = runs.latest_checkpoint(tmp_path)
+    back = mb_loop._restore_mb(arrays, info)
+    for w in mb_loop.WINDOWS:
+        assert len(back[w]) == len(mb[w])
+        for a, b in zip(mb[w], back[w], strict=True):
+            np.testing.assert_array_equal(a.states, b.states)
+            np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(back["tvlg"].dyn.F, mb["tvlg"].dyn.F)
+    assert mb_loop._restore_mb(arrays, {"windows": {"B": 1, "B_old": 2}})["H"] == []
+
+
 # ----------------------------------------------------------------------------------------------
 # iLQG exploration and the configuration
 # ----------------------------------------------------------------------------------------------
