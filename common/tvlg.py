@@ -14,7 +14,7 @@ initial state, fewer samples than dimensions): in that direction ``F_t`` falls b
 ``f_t`` carries the prediction. ``n = 5`` episodes per refit (3.2.3) is the caller's batch size.
 
 Optional GMM prior (``TVLGConfig.prior = "gmm"``; off by default: the thesis describes the plain fit).
-Levine & Abbeel (2014, 3.1), whose fit 3.2.3 cites, regularize each step's Gaussian with a Gaussian
+Levine & Abbeel (2014), whose fit 3.2.3 cites, regularize each step's Gaussian with a Gaussian
 mixture fitted to the ``[s; a; s']`` of all steps of the last trajectories; we follow their public code
 (cbfinn/gps: ``DynamicsPriorGMM``, ``gauss_fit_joint_prior``): ``K = max(2, min(max_clusters,
 floor(P / min_per_cluster)))`` clusters on ``P`` points (:func:`fit_gmm`, EM); at step ``t`` the clusters
