@@ -108,7 +108,7 @@ def mb_method(name: str) -> tuple[str, str, dict, dict]:
             mb["imagination_off_episode"] = int(o[3:])
         elif o == "bn0":
             agent["batch_norm"] = False
-        elif o == "gmm" and model == "tvlg" and parts[0] != "naf":
+        elif o == "gmm" and model == "tvlg":  # ("naf" runs model "true")
             mb["tvlg"] = TVLGConfig(prior="gmm")
         else:
             raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0, gmm (TVLG only)")
