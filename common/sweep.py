@@ -16,7 +16,8 @@ Running::
 
 Every cell runs in ``<runs-root>/<paper>/<experiment>/<task>/<method>/seed<k>/``. A cell whose
 ``status.json`` says ``done`` is skipped; any other cell runs, with ``resume=True`` when its
-folder already holds a checkpoint. A cell that raises is recorded (``status.json`` ``failed``
+folder already holds a run (a checkpoint to continue from, or the config.json of a run that died
+before its first checkpoint; :func:`resume_flag`). A cell that raises is recorded (``status.json`` ``failed``
 with the error, ``error.txt`` with the traceback) and the other cells go on; the exit status
 is 1 when any cell ends other than ``done``, 2 for a user error (unknown experiment or budget).
 
@@ -28,7 +29,8 @@ part of what makes a resumed run bitwise equal to an uninterrupted one: resume w
 ``--workers`` on the same machine (``meta.json`` records the ``XLA_FLAGS`` a run saw).
 
 States: ``done`` cells are skipped; ``running`` (killed), ``failed`` and ``diverged`` cells run
-again, resumed from their newest checkpoint when they have one. A run folder that
+again, resumed from their newest checkpoint when they have one and started over in their folder
+(same config) when they have none. A run folder that
 ``meta.json`` says was made for another budget stops the sweep before anything runs (budgets
 share the folder layout; give each its own ``--runs-root``).
 
@@ -449,6 +451,13 @@ def has_checkpoint(run_dir: str | os.PathLike) -> bool:
     return bool(runs.list_checkpoints(Path(run_dir) / "checkpoints"))
 
 
+def resume_flag(run_dir: str | os.PathLike) -> bool:
+    """The ``resume`` a cell's ``run_fn`` gets: True where the folder already holds a run (config.json), so
+    that a run killed or failed before its first checkpoint starts over in place instead of being refused
+    (``common.loop.open_run`` still checks the config is the same, and a run with a checkpoint continues)."""
+    return has_checkpoint(run_dir) or (Path(run_dir) / "config.json").exists()
+
+
 def resolve_run_fn(spec: str) -> Callable[..., Any]:
     """Import ``"package.module:function"`` and return the function."""
     module, _, attr = spec.partition(":")
@@ -649,7 +658,7 @@ def run_sweep(experiment: Experiment, budget: str, *, runs_root: str | os.PathLi
         n_workers, threads = min(requested, len(todo)), max(1, (os.cpu_count() or 1) // requested)
     else:
         n_workers, threads = workers or len(todo), 1
-    jobs = [CellJob(c, budget, experiment.run_fn, str(c.run_dir(runs_root)), s == "resume", threads,
+    jobs = [CellJob(c, budget, experiment.run_fn, str(c.run_dir(runs_root)), resume_flag(c.run_dir(runs_root)), threads,
                     capture_output, tuple(sys.path)) for c, s in todo]
     progress = _Progress(len(jobs), n_workers, log)
     if backend == "process":
@@ -712,7 +721,7 @@ def _run_processes(jobs: Sequence[CellJob], workers: int, progress: _Progress) -
             progress.log(f"a worker process died; running the {len(started)} cell(s) it took down one at a time, "
                          f"then {len(pending)} more in parallel")
         for job in started:
-            for lost in _pool_pass([dataclasses.replace(job, resume=has_checkpoint(job.run_dir))], 1,
+            for lost in _pool_pass([dataclasses.replace(job, resume=resume_flag(job.run_dir))], 1,
                                    outcomes, progress):
                 o = _crashed(lost, "this cell ran alone in it (killed for memory? a crash in C code?)")
                 outcomes.append(o)

@@ -50,10 +50,27 @@ def bad_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     raise ValueError(f"boom in {cell.method} seed {cell.seed}")
 
 
+def loop_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """Opens its folder as the training loops do (``common.loop.open_run``: refuses a folder holding a run
+    unless ``resume``, and a resumed run with another config), then finishes as :func:`ok_run`."""
+    from common.loop import open_run
+
+    with open(run_dir / "calls.txt", "a", encoding="utf-8") as f:
+        f.write(f"resume={resume}\n")
+    open_run(run_dir, {"seed": cell.seed, **cell.overrides_dict}, resume, None)
+    runs.MetricsLog(run_dir / "metrics.csv", ["env_steps", "episodes", "wall_time", "train_return", "eval_return",
+                                              "eval_return_std"]).append(
+        {"env_steps": 30, "episodes": 1, "wall_time": 0.1, "train_return": None, "eval_return": -1.0, "eval_return_std": 0.0})
+    runs.write_status(run_dir, "done", "finished")
+
+
 def dispatch_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """``bad*`` methods raise, ``crash*`` kill their process, the others succeed."""
+    """``bad*`` methods raise, ``crash*`` kill their process, ``loop*`` open their folder as the training
+    loops do, the others succeed."""
     if cell.method.startswith("crash"):
         os._exit(3)  # like a segfault or the OOM killer: no exception, no status written
+    if cell.method.startswith("loop"):
+        return loop_run(cell, budget, run_dir, resume)
     (bad_run if cell.method.startswith("bad") else ok_run)(cell, budget, run_dir, resume)
 
 
@@ -260,6 +277,25 @@ def test_process_sweep_survives_a_worker_that_dies(tmp_path, capsys):
     assert st["state"] == "failed" and "the worker process died" in st["message"]
     assert "the worker process died" in (crash.run_dir(root) / "error.txt").read_text()
     assert "1 done, 1 not done, of 2 cells" in capsys.readouterr().out
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
+    """A folder holding a run that died before any checkpoint (config.json, status "running") is run again
+    in place with ``resume=True`` (the loops' ``open_run`` would refuse it otherwise); a folder whose
+    config differs from the cell's is still refused, and left as it was."""
+    exp = make_experiment(methods=("loop",), seeds=(0, 1))
+    root = tmp_path / "runs"
+    killed, changed = (c.run_dir(root) for c in exp.cells("smoke"))
+    for d, cfg in ((killed, {"seed": 0, "total_env_steps": 30, "lr": 1e-3}), (changed, {"seed": 1, "lr": 0.5})):
+        runs.atomic_write_json(d / "config.json", cfg)
+        runs.write_status(d, "running")
+    assert sweep.main(["toy", "--budget", "smoke", "--workers", "1", "--runs-root", str(root)],
+                      experiments={"toy": exp}) == 1
+    assert runs.read_status(killed)["state"] == "done" and calls(killed) == ["resume=True"]
+    st = runs.read_status(changed)
+    assert st["state"] == "failed" and "different config" in st["message"], st
+    assert runs.read_json(changed / "config.json") == {"seed": 1, "lr": 0.5}
+    assert "done 1, failed 1" in capsys.readouterr().out
 
 
 def test_runs_of_another_budget_are_refused(tmp_path):
