@@ -154,7 +154,7 @@ def _check(states, actions) -> tuple[np.ndarray, np.ndarray]:
     states = np.asarray(states, np.float64)
     actions = np.asarray(actions, np.float64)
     if states.ndim != 3 or actions.ndim != 3 or states.shape[:1] != actions.shape[:1] or states.shape[1] != actions.shape[1] + 1:
-        raise ValueError(f"fit_tvlg: states {states.shape} must be (N, T+1, ds) and actions {actions.shape} (N, T, da)")
+        raise ValueError(f"TVLG data: states {states.shape} must be (N, T+1, ds) and actions {actions.shape} (N, T, da)")
     return states, actions
 
 

@@ -723,8 +723,8 @@ def tvlg_fit_times(dur: Durations) -> dict:
 
 
 def print_ch3mb(res: dict) -> None:
-    fit = res.pop("tvlg_fit", None)
-    ms = list(res)
+    fit = res.get("tvlg_fit")
+    ms = [m for m in res if m != "tvlg_fit"]
     g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
     rows = [["env steps/s (imagination on)", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
             ["ms per env step", *g(lambda r: f"{1e3 * r['s_per_env_step']:.0f}")],
@@ -735,7 +735,6 @@ def print_ch3mb(res: dict) -> None:
         note += (f". One TVLG refit (5 episodes): plain {1e3 * fit['none_s']:.0f} ms, under the GMM prior (20 episodes) "
                  f"{fit['gmm_s']:.2f} s ({fit['gmm_s'] / fit['none_s']:.0f}x); one-step error on the next 5 episodes "
                  f"{fit['none_error']:.2f} plain, {fit['gmm_error']:.2f} with the prior (1 = predicting no change)")
-        res["tvlg_fit"] = fit
     print(_table("7b. Chapter 3, Algorithm 2 on the single-target reacher (l = 10, I = 5)", ["", *ms], rows, note=note),
           flush=True)
 

@@ -352,7 +352,7 @@ def test_gmm_prior_rescues_a_fit_from_fewer_trajectories_than_dimensions():
         pred = np.einsum("tij,ntj->nti", fit.F, z) + fit.f
         return float(np.sqrt(np.mean(np.sum((pred - s[:, 1:]) ** 2, 2))))
 
-    plain = err(fit_tvlg(*window, cfg.__class__()))
+    plain = err(fit_tvlg(*window, TVLGConfig()))
     with_prior = err(fit_tvlg(*window, cfg, fit_prior(*history, cfg, np.random.default_rng(0))))
     noise = float(np.sqrt(np.trace(one.N[0])))
     assert with_prior < plain / 3 and with_prior < 2 * noise, (plain, with_prior, noise)
