@@ -85,7 +85,7 @@ class DivergedError(RuntimeError):
     """Training produced non-finite values; the run stopped and its last good checkpoint was kept."""
 
 
-class RunExistsError(RuntimeError):
+class RunExistsError(runs.RunError):
     """A run folder already holds a run and ``resume`` was not asked for (or its config differs)."""
 
 

@@ -39,7 +39,15 @@ STATES = ("running", "done", "failed", "diverged")
 PACKAGES = ("jax", "jaxlib", "optax", "numpy", "scipy", "mujoco", "dm-control", "gymnasium", "tyro")
 
 
-class CheckpointError(RuntimeError):
+class RunError(RuntimeError):
+    """A run folder cannot be used as asked (held by another process, a damaged file, a refused resume).
+
+    Every such error carries a one-line message for the user; the command-line entry points print
+    it and exit with status 2 instead of showing a traceback.
+    """
+
+
+class CheckpointError(RunError):
     """A checkpoint is missing, truncated or does not match its manifest."""
 
 
