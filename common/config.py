@@ -3,7 +3,8 @@
 A field declared with :func:`hp` carries its allowed range or choices; :func:`validate` (called
 from ``__post_init__``) checks every field's type and range and raises :class:`ConfigError`
 naming the class, the field, the value and what is allowed. Defaults live only in the
-dataclass; presets are ``dataclasses.replace`` calls with cited values.
+dataclass; presets are ``dataclasses.replace`` calls with cited values. The ``check_*`` functions are
+the command-line checks the four entry points share (a flag the run would drop, a negative seed).
 """
 
 from __future__ import annotations
@@ -91,3 +92,53 @@ def replace(cfg: Any, overrides: Mapping[str, Any]) -> Any:
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
+
+
+# ----------------------------------------------------------------------------- command-line checks
+# The entry points parse every config group with tyro, whether or not the chosen method reads it;
+# these checks turn what the run would silently drop into one-line errors (exit 2).
+def given_flags(argv: Sequence[str]) -> list[str]:
+    """The ``--`` options of ``argv`` as ``group.field`` names: ``=value`` cut, ``_`` written ``-`` (tyro takes
+    both), a boolean's ``no-`` kept (``--tdm.no-vectorized`` -> ``tdm.no-vectorized``); nothing after ``--``."""
+    out = []
+    for a in argv:
+        if a == "--":
+            break
+        if a.startswith("--") and len(a) > 2:
+            out.append(a[2:].partition("=")[0].replace("_", "-"))
+    return out
+
+
+def check_flag_groups(argv: Sequence[str], used_groups: Sequence[str], all_groups: Sequence[str], method: str) -> None:
+    """Refuse a ``--<group>.<field>`` flag of ``argv`` whose group (one of ``all_groups``) ``method`` does not read."""
+    for name in given_flags(argv):
+        group, dot, _ = name.partition(".")
+        if dot and group in all_groups and group not in used_groups:
+            raise ConfigError(f"--{name} does not apply to method {method!r}; its settings are "
+                              + ", ".join(f"--{g}.*" for g in used_groups))
+
+
+EXPERIMENT_FLAGS = ("budget", "workers", "runs-root")  # what an entry point's --experiment hands to the sweep
+
+
+def check_experiment_flags(argv: Sequence[str], grids: str, accepted: Sequence[str] = EXPERIMENT_FLAGS) -> None:
+    """Refuse, with ``--experiment``, every flag of ``argv`` but ``accepted``: the cells of a grid take their settings
+    from the grid (defined in module ``grids``), so any other flag would be dropped."""
+    extra = [f"--{n}" for n in dict.fromkeys(given_flags(argv)) if n not in ("experiment", *accepted)]
+    if extra:
+        raise ConfigError(f"{', '.join(extra)} cannot be combined with --experiment: the cells of a grid take their "
+                          f"settings from the grid ({grids}); --experiment accepts "
+                          + ", ".join(f"--{a}" for a in accepted))
+
+
+def check_seed(seed: int) -> None:
+    """A run's seed (its folder ``seed<k>``, the PRNG keys) is a whole number >= 0."""
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: a seed must be a whole number >= 0")
+
+
+def check_replay_capacity(capacity: int, batch_size: int, batch_flag: str) -> None:
+    """The replay holds at least one minibatch of the off-policy updates (``batch_flag`` names the batch size)."""
+    if capacity < batch_size:
+        raise ConfigError(f"--loop.replay-capacity {capacity} is below the minibatch size {batch_size} ({batch_flag}): "
+                          "the replay must hold at least one minibatch")

@@ -20,10 +20,10 @@ from pathlib import Path
 import tyro
 
 from common import runs, tasks
-from common.config import ConfigError, replace
+from common.config import ConfigError, check_replay_capacity, check_seed, replace
 from common.ddpg import PRESETS, DDPGConfig, ddpg_config
 from common.experiments import EXPERIMENTS, run_ddpg, split_overrides
-from common.loop import DivergedError, LoopConfig, RunExistsError
+from common.loop import DivergedError, LoopConfig
 from common.sweep import Experiment
 
 EXPERIMENT = EXPERIMENTS["ddpg_invpendulum"]
@@ -70,13 +70,18 @@ def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = tyro.cli(Args, default=_defaults(argv, experiment), args=argv, prog=prog, description=description)
+        check_seed(args.seed)
+        check_replay_capacity(args.loop.replay_capacity, args.agent.batch_size, "--agent.batch-size")
         run_dir = runs.run_dir(args.runs_root, experiment.paper, experiment.name, args.task, "ddpg", args.seed)
         agent_over = {f.name: getattr(args.agent, f.name) for f in dataclasses.fields(DDPGConfig)}
         row = run_ddpg(args.task, args.seed, args.preset, agent_over, args.loop, run_dir, args.resume,
                        {"paper": experiment.paper, "experiment": experiment.name, "budget": args.budget},
                        meta={"command": f"{prog} " + " ".join(argv)})
-    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError) as e:
+    except (ConfigError, tasks.UnknownTaskError, runs.RunError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {os_error(e)}", file=sys.stderr)
         return 2
     except DivergedError as e:
         print(f"diverged: {e}", file=sys.stderr)
@@ -86,6 +91,11 @@ def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
     print(f"final eval return {row.get('eval_return')}{dist} after {row.get('env_steps')} env steps; "
           f"metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
     return 0
+
+
+def os_error(e: OSError) -> str:
+    """The one-line report of an OSError while writing a run (``--runs-root`` unwritable, disk full)."""
+    return f"cannot write {e.filename}: {e.strerror}" if e.filename else str(e)
 
 
 def plot_curve(metrics_csv: Path, png: Path, title: str) -> None:

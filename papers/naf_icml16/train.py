@@ -16,7 +16,8 @@ are ``--mb.*``, NAF's ``--naf.*`` with batch norm on). Tasks: the ten Table 3.1
 domains and 3.3.3's single-target variants ``reacher_single``, ``gripper_single``. A run writes its folder
 ``runs/naf_icml16/single/<task>/<method>/seed<k>`` (config, metrics.csv, checkpoints,
 curve.png) and resumes with ``--resume``. The budget sets the loop (env steps, evaluation every
-10 episodes); ``--naf.*``, ``--ddpg.*`` and ``--loop.*`` override single fields.
+10 episodes); ``--naf.*``, ``--ddpg.*`` and ``--loop.*`` override single fields (a flag of a group the
+method does not read, e.g. ``--ddpg.*`` for naf, is an error: :func:`used_groups`).
 """
 
 from __future__ import annotations
@@ -30,12 +31,20 @@ from pathlib import Path
 import tyro
 
 from common import runs, sweep, tasks
-from common.config import ConfigError, replace
+from common.config import (
+    ConfigError,
+    check_experiment_flags,
+    check_flag_groups,
+    check_replay_capacity,
+    check_seed,
+    given_flags,
+    replace,
+)
 from common.ddpg import DDPGConfig, ddpg_config
 from common.experiments import split_overrides
-from common.loop import DivergedError, LoopConfig, RunExistsError
+from common.loop import DivergedError, LoopConfig
 from common.report import best_and_episodes_to_within
-from common.train import plot_curve
+from common.train import os_error, plot_curve
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.experiments import EXPERIMENTS, TASK_VARIANTS, loop_overrides, mb_method, run_mb_one, run_one
 from papers.naf_icml16.hparams import NAFConfig
@@ -43,6 +52,7 @@ from papers.naf_icml16.mb_loop import MBNAFConfig, mb_agent_config, mb_config
 
 PROG = "python papers/naf_icml16/train.py"
 SINGLE_RUN_EXPERIMENT = "single"  # one-cell runs: runs/naf_icml16/single/<task>/<method>/seed<k>
+GROUPS = ("naf", "ddpg", "mb", "loop")  # the config groups of Args (--naf.*, ...)
 
 
 @dataclass(frozen=True)
@@ -56,7 +66,8 @@ class Args:
     budget: str = "local"
     """smoke, local or paper: sets the loop (env steps, evaluation schedule)."""
     experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (table_3_2, fig_3_3, sweep_3_3_1)."""
+    """Run a whole named grid through the shared sweep instead (table_3_2, fig_3_3, sweep_3_3_1);
+    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     workers: int = 2
     """Parallel runs for --experiment."""
     runs_root: Path = Path("runs")
@@ -97,6 +108,15 @@ def _defaults(argv: list[str]) -> Args:
                 mb=mb or MBNAFConfig(), loop=replace(LoopConfig(), loop))
 
 
+def used_groups(method: str) -> tuple[str, ...]:
+    """The config groups a run of ``method`` reads (experiments.run_one / run_mb_one); the others' flags are refused."""
+    if method == "ddpg":
+        return "ddpg", "loop"
+    if method in hparams.NAF_METHODS:
+        return "naf", "loop"
+    return "naf", "mb", "loop"  # Algorithm 2: NAF with the model-based settings, mb_loop's, the loop's
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
@@ -104,9 +124,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.experiment:
             if args.experiment not in EXPERIMENTS:
                 raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
+            check_experiment_flags(argv, "papers/naf_icml16/experiments.py")
             return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
                                "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
+        check_flag_groups(argv, used_groups(args.method), GROUPS, args.method)
+        if args.method not in hparams.METHODS and "mb.model" in given_flags(argv):
+            raise ConfigError(f"--mb.model does not apply to method {args.method!r}: an Algorithm 2 method names its "
+                              "model (<label>-<model>, e.g. imr-tvlg)")
+        check_seed(args.seed)
         cfg = args.ddpg if args.method == "ddpg" else args.naf
+        check_replay_capacity(args.loop.replay_capacity, cfg.batch_size,
+                              f"--{'ddpg' if args.method == 'ddpg' else 'naf'}.batch-size")
         over = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
         run_dir = runs.run_dir(args.runs_root, "naf_icml16", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
         record = {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget}
@@ -117,8 +145,11 @@ def main(argv: list[str] | None = None) -> int:
             mb = {f.name: getattr(args.mb, f.name) for f in dataclasses.fields(args.mb)}
             mb.pop("model")  # set by the method name
             row = run_mb_one(args.task, args.seed, args.method, over, mb, args.loop, run_dir, args.resume, record, meta)
-    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError, sweep.SweepError) as e:
+    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {os_error(e)}", file=sys.stderr)
         return 2
     except DivergedError as e:
         print(f"diverged: {e}", file=sys.stderr)

@@ -28,9 +28,9 @@ from pathlib import Path
 import tyro
 
 from common import runs, sweep, tasks
-from common.config import ConfigError, replace, to_dict
-from common.loop import DivergedError, RunExistsError
-from common.train import plot_curve
+from common.config import ConfigError, check_experiment_flags, check_seed, given_flags, replace, to_dict
+from common.loop import DivergedError
+from common.train import os_error, plot_curve
 from papers.qprop_ipg import hparams
 from papers.qprop_ipg.experiments import EXPERIMENTS, LOCAL, PAPER, SMOKE, TASKS, run_one, split
 from papers.qprop_ipg.hparams import IPGConfig
@@ -39,6 +39,10 @@ from papers.qprop_ipg.loop import BatchLoopConfig
 PROG = "python papers/qprop_ipg/train.py"
 SINGLE_RUN_EXPERIMENT = "single"
 BUDGETS = {"smoke": SMOKE, "local": LOCAL, "paper": PAPER}
+# IPGConfig fields only the off-policy critic Q_w reads (ipg.fit_critic, loop.run_ipg); a method without one
+# (IPGConfig.uses_critic False: TRPO) would drop them.
+CRITIC_FIELDS = ("critic_hidden", "critic_lr", "critic_batch", "critic_tau", "replay_capacity", "critic_updates_ratio",
+                 "critic_min_pool", "cv_before_fit")
 
 
 @dataclass(frozen=True)
@@ -52,7 +56,8 @@ class Args:
     budget: str = "local"
     """smoke, local or paper: total env steps and the evaluation schedule."""
     experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (table_4_2, fig_4_1a, fig_4_1b, fig_4_2)."""
+    """Run a whole named grid through the shared sweep instead (table_4_2, fig_4_1a, fig_4_1b, fig_4_2);
+    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     workers: int = 2
     """Parallel runs for --experiment."""
     runs_root: Path = Path("runs")
@@ -80,6 +85,28 @@ def _defaults(argv: list[str]) -> Args:
                 loop=replace(BatchLoopConfig(), parts["loop"]))
 
 
+def check_critic_flags(argv: list[str], method: str, cfg: IPGConfig) -> None:
+    """Refuse a --ipg.<critic field> flag (:data:`CRITIC_FIELDS`) when ``cfg`` fits no critic."""
+    if cfg.uses_critic:
+        return
+    critic = {f"ipg.{p}{f.replace('_', '-')}" for f in CRITIC_FIELDS for p in ("", "no-")}
+    for name in given_flags(argv):
+        if name in critic:
+            raise ConfigError(f"--{name} does not apply to method {method!r}: it fits no critic Q_w (nu = {cfg.nu}, "
+                              f"cv = {cfg.cv!r}); the critic's settings need nu > 0 or a control variate")
+
+
+def total_steps_note(loop: BatchLoopConfig, cfg: IPGConfig) -> str | None:
+    """The line that says how run_ipg rounds ``loop.total_steps``: it runs policy iterations, each on a batch of at
+    least ``batch_size`` steps (whole episodes: more where an episode ends past it), until the total is reached, so a
+    total that is no whole number of batches is rounded up; None when it is."""
+    if loop.total_steps % cfg.batch_size == 0:
+        return None
+    rounded = -(-loop.total_steps // cfg.batch_size) * cfg.batch_size
+    return (f"--loop.total-steps {loop.total_steps} rounded up to {rounded}, a whole number of policy-iteration "
+            f"batches of {cfg.batch_size} steps")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
@@ -87,18 +114,26 @@ def main(argv: list[str] | None = None) -> int:
         if args.experiment:
             if args.experiment not in EXPERIMENTS:
                 raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
+            check_experiment_flags(argv, "papers/qprop_ipg/experiments.py")
             return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
                                "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
+        check_critic_flags(argv, args.method, args.ipg)
+        check_seed(args.seed)
         if args.task not in TASKS:
             print(f"note: {args.task} is not a Table 4.2 task ({', '.join(TASKS)}); IPGConfig defaults apply "
                   "where A.4.1 gives no per-domain value", file=sys.stderr)
+        if note := total_steps_note(args.loop, args.ipg):
+            print(f"note: {note}", file=sys.stderr)
         run_dir = runs.run_dir(args.runs_root, "qprop_ipg", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
         row = run_one(args.task, args.method, args.seed, {"ipg": to_dict(args.ipg), "loop": to_dict(args.loop),
                                                           "agent": {}}, run_dir, args.resume,
                       {"paper": "qprop_ipg", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
                       meta={"command": f"{PROG} " + " ".join(argv)})
-    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError, sweep.SweepError) as e:
+    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {os_error(e)}", file=sys.stderr)
         return 2
     except DivergedError as e:
         print(f"diverged: {e}", file=sys.stderr)

@@ -117,6 +117,14 @@ def _fig_5_2() -> dict[str, Grid]:
     }
 
 
+def single_run_overrides(budget: str, algo: str) -> dict:
+    """The flat overrides of a ``fig_5_2`` cell of ``algo`` at ``budget``, which ``train.py``'s single runs take, so
+    that a single run is the grid's cell; fig_5_2 has no per-task overrides, so they hold for every task."""
+    grid = EXPERIMENTS["fig_5_2"].grids[budget]
+    assert not grid.task_overrides, "fig_5_2's cells differ per task; single_run_overrides needs the task"
+    return {**dict(grid.overrides), **dict(dict(grid.method_overrides).get(algo, ()))}
+
+
 def _variants(task: str, variants: Mapping[str, dict], budget_tdm: dict, loop: dict, seeds) -> Grid:
     return Grid((task,), tuple(variants), tuple(seeds), overrides={"algo": "tdm", **loop, **budget_tdm},
                 method_overrides=variants)

@@ -15,8 +15,9 @@ curve.png: final distance to the goal and return against env steps).
 Methods: ``tdm`` (Algorithm 4 on DDPG; per-task presets in hparams.TASK_PRESETS), ``ddpg`` (dense
 task reward, preset ch5), ``model_based`` (B.1.4), ``her`` and ``ddpg_sparse`` (sparse reward,
 B.1.3). ``--tdm.*``, ``--ddpg.*`` (the DDPG base learner of tdm / her / ddpg_sparse, or the DDPG
-baseline), ``--mb.*``, ``--her.*`` and ``--loop.*`` override single fields; ``--resume`` continues
-a killed run.
+baseline), ``--mb.*``, ``--her.*`` and ``--loop.*`` override single fields (a flag of a group the method
+does not read is an error: :data:`USED_GROUPS`); ``--resume`` continues a killed run. A run's defaults are
+those of fig_5_2's cell of the method at the budget, so it reproduces the grid's row.
 """
 
 from __future__ import annotations
@@ -30,31 +31,23 @@ from pathlib import Path
 import tyro
 
 from common import runs, sweep, tasks
-from common.config import ConfigError, replace
+from common.config import ConfigError, check_experiment_flags, check_flag_groups, check_replay_capacity, check_seed, replace
 from common.ddpg import DDPGConfig, ddpg_config
-from common.loop import DivergedError, LoopConfig, RunExistsError
+from common.loop import DivergedError, LoopConfig
+from common.train import os_error
 from papers.tdm_iclr18 import hparams
-from papers.tdm_iclr18.experiments import (
-    ALGOS,
-    EXPERIMENTS,
-    LOCAL_LOOP,
-    LOCAL_TDM,
-    PAPER_LOOP,
-    SMOKE_LOOP,
-    SMOKE_MB,
-    SMOKE_TDM,
-    TASKS,
-    run_one,
-    split,
-)
+from papers.tdm_iclr18.experiments import ALGOS, EXPERIMENTS, TASKS, run_one, single_run_overrides, split
 from papers.tdm_iclr18.her import HERConfig, her_configs
 from papers.tdm_iclr18.hparams import TDMConfig
 from papers.tdm_iclr18.mb import MBConfig, mb_config
 
 PROG = "python papers/tdm_iclr18/train.py"
 SINGLE_RUN_EXPERIMENT = "single"
-BUDGETS = {"smoke": {**SMOKE_LOOP, **SMOKE_TDM, **SMOKE_MB}, "local": {**LOCAL_LOOP, **LOCAL_TDM},
-           "paper": PAPER_LOOP}
+BUDGETS = tuple(EXPERIMENTS["fig_5_2"].grids)  # a single run's settings are fig_5_2's cell (single_run_overrides)
+GROUPS = ("tdm", "ddpg", "mb", "her", "loop")  # the config groups of Args (--tdm.*, ...)
+# The groups each method's run reads (experiments.run_one; --ddpg.* is its parts["agent"]); the others' flags are refused.
+USED_GROUPS = {"tdm": ("tdm", "ddpg", "loop"), "ddpg": ("ddpg", "loop"), "model_based": ("mb", "loop"),
+               "her": ("her", "ddpg", "loop"), "ddpg_sparse": ("her", "ddpg", "loop")}
 
 
 @dataclass(frozen=True)
@@ -68,7 +61,8 @@ class Args:
     budget: str = "local"
     """smoke, local or paper: the loop (env steps, evaluation schedule) and the budget's TDM settings."""
     experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (fig_5_2, fig_5_3a, fig_5_3b, fig_b_1)."""
+    """Run a whole named grid through the shared sweep instead (fig_5_2, fig_5_3a, fig_5_3b, fig_b_1);
+    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     workers: int = 2
     """Parallel runs for --experiment."""
     runs_root: Path = Path("runs")
@@ -83,7 +77,8 @@ class Args:
 
 
 def _defaults(argv: list[str]) -> Args:
-    """Defaults that depend on --task, --method and --budget (pre-parsed)."""
+    """Defaults that depend on --task, --method and --budget (pre-parsed): those of fig_5_2's cell of the method at the
+    budget (the budget's loop; for tdm its I and Eq. 5.8 candidates, for model_based its smoke sizes)."""
     pre = argparse.ArgumentParser(add_help=False)
     for name in ("method", "task", "budget"):
         pre.add_argument(f"--{name}", default=getattr(Args, name))
@@ -94,14 +89,14 @@ def _defaults(argv: list[str]) -> Args:
         raise ConfigError(f"unknown chapter-5 task {known.task!r}; known: {list(TASKS)}")
     if known.budget not in BUDGETS:
         raise ConfigError(f"unknown budget {known.budget!r}; known: {list(BUDGETS)}")
-    _, parts = split(BUDGETS[known.budget])
+    _, parts = split(single_run_overrides(known.budget, known.method))
+    tdm, her = TDMConfig(), HERConfig()
     if known.method == "tdm":
         tdm, ddpg = hparams.tdm_configs(known.task, parts["tdm"], parts["agent"])
     elif known.method in ("her", "ddpg_sparse"):
-        tdm, ddpg = TDMConfig(), her_configs(known.method, parts["her"], parts["agent"])[1]
+        her, ddpg = her_configs(known.method, parts["her"], parts["agent"])
     else:
-        tdm, ddpg = TDMConfig(), ddpg_config(hparams.DDPG_PRESET)
-    her = her_configs(known.method, parts["her"])[0] if known.method in ("her", "ddpg_sparse") else HERConfig()
+        ddpg = ddpg_config(hparams.DDPG_PRESET, **parts["agent"])
     return Args(task=known.task, method=known.method, budget=known.budget, tdm=tdm, ddpg=ddpg,
                 mb=mb_config(**parts["mb"]), her=her, loop=replace(LoopConfig(), parts["loop"]))
 
@@ -117,17 +112,24 @@ def main(argv: list[str] | None = None) -> int:
         if args.experiment:
             if args.experiment not in EXPERIMENTS:
                 raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
+            check_experiment_flags(argv, "papers/tdm_iclr18/experiments.py")
             return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
                                "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
+        check_flag_groups(argv, USED_GROUPS[args.method], GROUPS, args.method)
+        check_seed(args.seed)
+        if args.method != "model_based":  # (mb.run_mb: the replay holds its normalization rollouts, well above a batch)
+            check_replay_capacity(args.loop.replay_capacity, args.ddpg.batch_size, "--ddpg.batch-size")
         run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
         parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb),
                  "her": _fields(args.her)}
         row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
                       {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
                       meta={"command": f"{PROG} " + " ".join(argv)})
-    except (ConfigError, tasks.UnknownTaskError, RunExistsError, runs.CheckpointError,
-            sweep.SweepError) as e:
+    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {os_error(e)}", file=sys.stderr)
         return 2
     except DivergedError as e:
         print(f"diverged: {e}", file=sys.stderr)
