@@ -19,9 +19,11 @@ $(STAMP): requirements/base.txt requirements/test.txt pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python papers/tdm_iclr18/train.py
 
-## verify: the whole test suite (this is what .ci/run runs)
+## verify: the whole test suite, then its pins and learning tests again under XLA's SSE4.2 code (another
+## CPU's rounding: a pin or margin that holds on one CPU model only fails here). This is what .ci/run runs.
 verify: $(STAMP)
 	$(BIN)/python -m pytest verify
+	VERIFY_ISA=SSE4_2 $(BIN)/python -m pytest verify -m portable
 
 ## bench: speed of the training loop, the updates and the tasks against raw mj_step and matmul rates
 bench: $(STAMP)

@@ -221,7 +221,7 @@ def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> di
     if (run_dir / "config.json").exists():
         if not resume:
             raise RunExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose another folder")
-        old = runs.read_json(run_dir / "config.json")
+        old = runs.read_run_json(run_dir / "config.json")
         if old != record:
             diff = sorted(k for k in set(old) | set(record) if old.get(k) != record.get(k))
             raise RunExistsError(f"{run_dir} holds a run with a different config (differs in {diff}); "
@@ -237,6 +237,7 @@ def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> di
     return None
 
 
+@runs.exclusive
 def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_dir: str | Path, seed: int,
         record: dict, metric_names: tuple[str, ...], resume: bool = False,
         obs_fn: Callable[[Any], np.ndarray] = flat_obs,
@@ -279,8 +280,9 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
         env.reset(seed=seed)
         env.unwrapped.np_random.bit_generator.state = info["env_rng"]
         obs, _ = env.reset()
-        log.load()
-        log.truncate(host["env_steps"])
+        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
+        if repaired:
+            _progress(name, repaired)
         _progress(name, f"resumed at env step {host['env_steps']} from {runs.list_checkpoints(ckpt_dir)[-1].name}")
 
     t0 = time.perf_counter() - host["wall_time"]
@@ -331,7 +333,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-                _save(ckpt_dir, carry, host, env, t0)
+                _save(ckpt_dir, carry, host, env, t0, log)
             if t < cfg.total_steps:
                 obs, _ = env.reset()
                 carry, a = act(carry, obs_fn(obs), random=t < cfg.random_steps, new_episode=True)
@@ -345,7 +347,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
             last_print, steps_at_print = now, t
     mans = runs.list_checkpoints(ckpt_dir)
     if not mans or runs.read_json(mans[-1])["step"] != host["env_steps"]:
-        _save(ckpt_dir, carry, host, env, t0)  # the final state (unless the last boundary just saved it)
+        _save(ckpt_dir, carry, host, env, t0, log)  # the final state (unless the last boundary just saved it)
     runs.write_status(run_dir, "done")
     runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0)
     return log.rows[-1] if log.rows else {}
@@ -372,7 +374,7 @@ def _zeros(names) -> dict:
     return {k: jnp.zeros((), jnp.float32) for k in names}  # separate buffers: the carry is donated
 
 
-def _save(ckpt_dir: Path, carry: Carry, host: dict, env: gym.Env, t0: float) -> None:
+def _save(ckpt_dir: Path, carry: Carry, host: dict, env: gym.Env, t0: float, log: runs.MetricsLog) -> None:
     """Write a checkpoint; a non-finite agent state is never saved (the last good one stays)."""
     if not bool(_all_finite(carry.agent)):
         msg = (f"non-finite agent state at env step {host['env_steps']}; no checkpoint written, "
@@ -387,7 +389,7 @@ def _save(ckpt_dir: Path, carry: Carry, host: dict, env: gym.Env, t0: float) -> 
               **{f"loop/mcount/{k}": np.asarray(v) for k, v in c.mcount.items()}}
     host = {**host, "wall_time": time.perf_counter() - t0}
     runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays,
-                         {"host": host, "env_rng": env.unwrapped.np_random.bit_generator.state})
+                         {"host": host, "env_rng": env.unwrapped.np_random.bit_generator.state}, metrics=log)
 
 
 def _restore(template: Carry, arrays: dict) -> Carry:

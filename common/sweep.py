@@ -50,6 +50,7 @@ import importlib.util
 import multiprocessing
 import os
 import re
+import signal
 import sys
 import time
 import traceback
@@ -474,8 +475,11 @@ def resolve_run_fn(spec: str) -> Callable[..., Any]:
 def run_cell(job: CellJob) -> CellOutcome:
     """Run one cell in this process and record how it ended; never raises for a cell's error.
 
-    Writes ``status.json`` ``running`` first. If ``run_fn`` raises, writes ``failed`` with
-    ``"<Type>: <message>"`` and the traceback to ``error.txt``. If it returns, its own final
+    Holds the run folder's lock for the whole cell (:func:`common.runs.hold`): a folder another
+    process is writing is reported and left alone. The run function writes ``running`` once its
+    config check passed. If ``run_fn`` raises, writes ``failed`` with ``"<Type>: <message>"`` and
+    the traceback to ``error.txt``, except for a refusal (:class:`common.runs.RunError`: a config
+    that differs, a damaged file), which leaves the folder as it was. If it returns, its own final
     status (``done`` or ``diverged``) is kept; a status still ``running`` (or absent) becomes
     ``done``, since ``run_fn`` raises on failure by contract.
     """
@@ -484,14 +488,25 @@ def run_cell(job: CellJob) -> CellOutcome:
         if p not in sys.path:
             sys.path.append(p)
     run_dir = Path(job.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "error.txt").unlink(missing_ok=True)
-    runs.write_status(run_dir, "running", f"started by common.sweep (pid {os.getpid()}, resume={job.resume})")
+    try:
+        runs.acquire(run_dir)
+    except runs.RunError as e:
+        return CellOutcome(job.cell, "failed", str(e), 0.0, job.resume)
+    try:
+        return _run_cell_locked(job, run_dir)
+    finally:
+        runs.release(run_dir)
+
+
+def _run_cell_locked(job: CellJob, run_dir: Path) -> CellOutcome:
     t0 = time.monotonic()
     with _redirect_output(run_dir / "sweep.log" if job.capture_output else None):
         try:
             fn = resolve_run_fn(job.run_fn)
             fn(job.cell, job.budget, run_dir, job.resume)
+        except runs.RunError as e:  # refused: the folder is left as it is
+            print(f"error: {e}", file=sys.stderr, flush=True)
+            return CellOutcome(job.cell, "failed", f"{type(e).__name__}: {e}", time.monotonic() - t0, job.resume)
         except (Exception, SystemExit) as e:  # noqa: BLE001 - a cell's error must never stop the sweep
             message = _record_failure(run_dir, job.cell, e)
             return CellOutcome(job.cell, "failed", message, time.monotonic() - t0, job.resume)
@@ -547,9 +562,28 @@ class _redirect_output:
         self.file.close()
 
 
-def _init_worker(threads: int) -> None:
-    """ProcessPoolExecutor initializer: thread limits before any cell imports JAX."""
+def _init_worker(threads: int, parent: int | None = None) -> None:
+    """ProcessPoolExecutor initializer: die with the sweep, thread limits before any cell imports JAX."""
+    if parent is not None:
+        die_with_parent(parent)
     os.environ.update(thread_env(threads))
+
+
+def die_with_parent(parent: int) -> None:
+    """Have the kernel send this process SIGKILL when ``parent`` (the sweep) dies, however it dies.
+
+    Linux's ``prctl(PR_SET_PDEATHSIG)``; where it is missing (not Linux) the worker keeps running
+    and the run-folder lock still stops it racing a rerun. A parent already gone exits at once.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the sweep died before the signal was armed
+        os._exit(1)
 
 
 # ----------------------------------------------------------------------------- the sweep
@@ -590,7 +624,10 @@ def plan(experiment: Experiment, budget: str, runs_root: str | os.PathLike) -> l
                 other = None
             if other is not None and other != budget:
                 clashes.append(f"{d} ({other})")
-        status = runs.read_status(d) if d.exists() else None
+        try:
+            status = runs.read_status(d) if d.exists() else None
+        except runs.RunFileError:  # damaged: the cell's own run reports it (and leaves the folder alone)
+            status = None
         if status is not None and status.get("state") == "done":
             out.append((cell, "done"))
         else:
@@ -706,7 +743,7 @@ def _run_processes(jobs: Sequence[CellJob], workers: int, progress: _Progress) -
     """Run ``jobs`` on a spawn-started ProcessPoolExecutor.
 
     If a worker process dies (killed for memory, a crash in C code), the pool breaks and every
-    cell in flight with it. The cells that had started (``status.json`` ``running``) are then run
+    cell in flight with it. The cells that had started (their lock file still names the dead worker) are then run
     again one at a time, each alone in a fresh pool, so that the cell that kills its worker is
     found and recorded ``failed`` while the others finish; the cells that had not started go
     back to a fresh parallel pool.
@@ -715,7 +752,8 @@ def _run_processes(jobs: Sequence[CellJob], workers: int, progress: _Progress) -
     pending = list(jobs)
     while pending:
         broken = _pool_pass(pending, workers, outcomes, progress)
-        started = [j for j in broken if (runs.read_status(j.run_dir) or {}).get("state") == "running"]
+        # a cell whose worker died inside it left its lock file naming that worker (a clean end empties it)
+        started = [j for j in broken if runs.lock_holder(j.run_dir) is not None]
         pending = [j for j in broken if j not in started]
         if broken:
             progress.log(f"a worker process died; running the {len(started)} cell(s) it took down one at a time, "
@@ -735,7 +773,7 @@ def _pool_pass(jobs: Sequence[CellJob], workers: int, outcomes: list[CellOutcome
     ctx = multiprocessing.get_context("spawn")
     broken: list[CellJob] = []
     pool = cf.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
-                                  initargs=(jobs[0].threads,))
+                                  initargs=(jobs[0].threads, os.getpid()))
     try:
         futures = {pool.submit(run_cell, j): j for j in jobs}
         for fut in cf.as_completed(futures):

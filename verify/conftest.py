@@ -7,6 +7,10 @@ import os
 # inherit it. (The older --xla_cpu_multi_thread_eigen / intra_op_parallelism_threads flags have no
 # effect on jax 0.10.2's CPU backend.)
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=")
+# The portability pass of `make verify` (VERIFY_ISA=SSE4_2): XLA emits code for an older instruction
+# set, as on another CPU model, so a pin or learning margin that holds on one CPU only fails here.
+if os.environ.get("VERIFY_ISA") and "--xla_cpu_max_isa" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += f" --xla_cpu_max_isa={os.environ['VERIFY_ISA']}"
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_AUTH_MODE", "disabled")

@@ -1,5 +1,6 @@
 """The off-policy loop with the shared DDPG on a real MuJoCo task: it learns, a killed run resumes
-bitwise, divergence stops the run and keeps the last good checkpoint, and a short run is pinned."""
+bitwise, divergence stops the run and keeps the last good checkpoint, its first updates are pinned
+(across CPU models) and a short run is deterministic."""
 
 import os
 import signal
@@ -12,43 +13,57 @@ import numpy as np
 import pytest
 
 from common import runs
-from common.config import replace
 from common.experiments import run_ddpg
-from common.loop import DivergedError, LoopConfig
+from common.loop import DivergedError
+from verify import margins, pins
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "InvertedPendulum-v5"  # gymnasium MuJoCo, episodes of up to 1,000 steps
 
 
 def _loop(**kw):
-    base = dict(total_steps=6000, learning_starts=500, eval_every=1000, eval_episodes=5, checkpoint_every=1000,
-                progress_every_s=0.0)
-    return replace(LoopConfig(), {**base, **kw})
+    return margins.ddpg_loop(**kw)
 
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("learn") / "run"
-    run_ddpg(TASK, 0, "cleanrl", {}, _loop(), d, False, {"budget": "test"})
+    margins.ddpg_run(0, d)
     return d
 
 
+@pytest.mark.portable
 def test_ddpg_gets_better(short_run):
+    """6,000 steps (5,500 updates): the best of the last three evaluations clears a floor that every one
+    of 5 seeds cleared under this CPU's code and under SSE4.2 code (verify/results/learning_margins.csv);
+    a single final evaluation is not robust: the curve differs between CPU models (issue 20)."""
     m = runs.read_metrics(short_run / "metrics.csv")
-    first, last = m["eval_return"][0], m["eval_return"][-1]  # first eval: after 500 updates
-    # InvertedPendulum-v5: uniform-random actions score about 5 (common/tasks/README.md), the
-    # maximum is 1,000. 5,500 updates must clearly beat both the random agent and the early policy.
-    assert last >= 2.0 * first, (first, last)
-    assert last > 60.0, last
-    train = m["train_return"][np.isfinite(m["train_return"])]
-    assert train[-1] > 5 * train[0] and train[-1] > 40.0, train
+    s = margins.ddpg_stats(m)
+    assert margins.ddpg_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["critic_loss"]))
 
 
-def test_short_run_regression(short_run, num_regression):
-    m = runs.read_metrics(short_run / "metrics.csv")
-    num_regression.check({k: m[k] for k in ("env_steps", "episodes", "eval_return", "critic_loss", "q_mean")},
-                         default_tolerance={"rtol": 1e-3, "atol": 1e-4})
+@pytest.fixture(scope="module")
+def first_updates(tmp_path_factory):
+    d = tmp_path_factory.mktemp("first") / "run"
+    pins.FIRST_UPDATES["ddpg"](d)
+    return d
+
+
+@pytest.mark.portable
+def test_first_updates_regression(first_updates, num_regression):
+    """The first 40 updates through the real loop, pinned at a tolerance that holds across instruction
+    sets (verify/pins.py; the whole 6,000-step curve cannot be pinned across CPU models)."""
+    num_regression.check(pins.pin_values(first_updates),
+                         default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+
+
+def test_short_run_is_deterministic_on_this_machine(tmp_path):
+    """The same command twice in one session: bitwise-equal metrics and checkpoints (what resume relies on)."""
+    cfg = _loop(total_steps=1500, eval_every=500, eval_episodes=2, checkpoint_every=500)
+    for d in ("a", "b"):
+        run_ddpg(TASK, 0, "cleanrl", {}, cfg, tmp_path / d, False, {})
+    pins.assert_same_run(tmp_path / "a", tmp_path / "b")
 
 
 def _cli(root, *extra):

@@ -1,5 +1,5 @@
-"""NAF training on a real chapter-3 task: it learns, NAF-P runs through the loop, a short run is
-pinned, and the chapter's command line reports bad input clearly."""
+"""NAF training on a real chapter-3 task: it learns, NAF-P runs through the loop, its first updates are
+pinned across CPU models, a short run is deterministic, and the chapter's command line reports bad input clearly."""
 
 import subprocess
 import sys
@@ -9,41 +9,55 @@ import numpy as np
 import pytest
 
 from common import runs, tasks
-from common.config import replace
-from common.loop import LoopConfig
 from papers.naf_icml16.experiments import run_one
+from verify import margins, pins
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "cartpole"  # Table 3.1 swing-up, 100-step episodes; random agent -2.15 (Table 3.2: -2.1)
 
 
 def _loop(**kw):
-    base = dict(total_steps=4000, learning_starts=1000, eval_every=1000, eval_episodes=3, checkpoint_every=2000,
-                progress_every_s=0.0)
-    return replace(LoopConfig(), {**base, **kw})
+    return margins.naf_loop(**kw)
 
 
 @pytest.fixture(scope="module")
 def naf_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("naf") / "run"
-    run_one(TASK, 0, "naf", {}, _loop(), d, False, {"budget": "test"})
+    margins.naf_run(0, d)
     return d
 
 
+@pytest.mark.portable
 def test_naf_gets_better(naf_run):
+    """15,000 updates (3,000 env steps at I = 5): the best of the last three evaluations beats the untrained
+    first one by a margin every one of 5 seeds cleared under this CPU's code and under SSE4.2 code
+    (verify/results/learning_margins.csv); one final evaluation of one seed is not robust (issue 20)."""
     m = runs.read_metrics(naf_run / "metrics.csv")
-    first, last = m["eval_return"][0], m["eval_return"][-1]  # first eval: before any update
-    # A uniform-random cartpole agent scores -2.15 (common/tasks/README_ch3.md) and NAF's best in
-    # Table 3.2 is -0.604. 15,000 updates (3,000 env steps at I = 5) must clearly beat the start.
-    assert last > first + 0.4, (first, last)
-    assert last > -1.8, last
+    s = margins.naf_stats(m)
+    assert margins.naf_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["loss"])) and np.all(np.isfinite(m["log_l_diag_max"]))
 
 
-def test_naf_short_run_regression(naf_run, num_regression):
-    m = runs.read_metrics(naf_run / "metrics.csv")
-    num_regression.check({k: m[k] for k in ("env_steps", "episodes", "eval_return", "loss", "q_mean", "v_mean")},
-                         default_tolerance={"rtol": 1e-3, "atol": 1e-4})
+@pytest.fixture(scope="module")
+def first_updates(tmp_path_factory):
+    d = tmp_path_factory.mktemp("first") / "run"
+    pins.FIRST_UPDATES["naf"](d)
+    return d
+
+
+@pytest.mark.portable
+def test_naf_first_updates_regression(first_updates, num_regression):
+    """NAF's first 40 updates through the real loop, pinned at a tolerance that holds across instruction
+    sets (verify/pins.py)."""
+    num_regression.check(pins.pin_values(first_updates),
+                         default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+
+
+def test_naf_short_run_is_deterministic_on_this_machine(tmp_path):
+    cfg = _loop(total_steps=1500, eval_every=500, eval_episodes=1, checkpoint_every=500)
+    for d in ("a", "b"):
+        run_one(TASK, 0, "naf", {}, cfg, tmp_path / d, False, {})
+    pins.assert_same_run(tmp_path / "a", tmp_path / "b")
 
 
 def test_naf_p_runs_through_the_loop(tmp_path):

@@ -41,11 +41,30 @@ def _small_instance(rng, S=None, A=None, gamma=None):
 
 @pytest.fixture(scope="module")
 def report():
-    """The bound-tightness report on the fixed seed, written to results/tabular_bounds.csv."""
+    """The bound-tightness report on the fixed seed, written to a temporary CSV (tests never write
+    tracked files; ``python -m papers.qprop_ipg.tabular`` regenerates results/tabular_bounds.csv)."""
     rows = T.tightness_report()
-    T.write_csv(rows, T.DEFAULT_CSV)
     print("\n" + T.format_table(rows))
     return {(r["family"], r["statement"]): r for r in rows}
+
+
+def test_committed_report_matches_a_fresh_one(report, tmp_path):
+    """results/tabular_bounds.csv is what the code computes now: same statements and counts, the ratios
+    within 0.1% (printed to 4 significant digits; float64 rounding may differ between CPUs)."""
+    import csv
+
+    def load(p):
+        with open(p, newline="") as f:
+            return {(r["family"], r["statement"]): r for r in csv.DictReader(f)}
+
+    fresh, committed = load(T.write_csv(list(report.values()), tmp_path / "tabular_bounds.csv")), load(T.DEFAULT_CSV)
+    assert fresh.keys() == committed.keys()
+    for k, row in fresh.items():
+        for col, v in row.items():
+            if col.endswith("_ratio"):
+                assert float(v) == pytest.approx(float(committed[k][col]), rel=1e-3, abs=1e-4), (k, col)
+            else:
+                assert v == committed[k][col], (k, col)
 
 
 # ---------------------------------------------------------------- exact evaluation

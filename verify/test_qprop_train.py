@@ -12,10 +12,11 @@ from common import runs
 from common.config import ConfigError
 from papers.qprop_ipg import experiments, hparams, loop
 from papers.qprop_ipg.hparams import ipg_config
+from verify import margins
 
 REPO = Path(__file__).resolve().parents[1]
 PENDULUM = "InvertedPendulum-v5"
-SMALL = {"policy_hidden": (32, 32), "critic_hidden": (32, 32), "batch_size": 1000}
+SMALL = margins.QPROP_SMALL
 
 
 def _run(method, d, iters, seed=0, resume=False, **kw):
@@ -26,13 +27,15 @@ def _run(method, d, iters, seed=0, resume=False, **kw):
     return runs.read_metrics(d / "metrics.csv")
 
 
-@pytest.mark.parametrize("method, floor", [("trpo-pi", 80.0), ("qprop-pi", 30.0)])
-def test_learns_inverted_pendulum(method, floor, tmp_path):
-    """20 policy iterations of 1,000 steps: the stochastic policy's average return (reward 1 per
-    upright step) rises from the random level (~4) past ``floor`` (measured: TRPO 146, Q-Prop 58)."""
-    m = _run(method, tmp_path / method, 20)
-    assert m["train_return"][0] < 10.0
-    assert np.mean(m["train_return"][-2:]) > floor, m["train_return"]
+@pytest.mark.portable
+@pytest.mark.parametrize("method", list(margins.QPROP_FLOORS))
+def test_learns_inverted_pendulum(method, tmp_path):
+    """20 policy iterations of 1,000 steps: the stochastic policy's average return (reward 1 per upright
+    step) rises from the random level (~4) past a floor that every one of 5 seeds cleared under this CPU's
+    code and under SSE4.2 code (verify/margins.py, verify/results/learning_margins.csv)."""
+    margins.CASES[method].run(0, tmp_path / method)
+    m = runs.read_metrics(tmp_path / method / "metrics.csv")
+    assert margins.CASES[method].holds(margins.qprop_stats(m)), m["train_return"]
     assert np.all(m["kl"] <= 0.01 + 1e-6)  # every accepted step inside the trust region (delta = 0.01)
 
 

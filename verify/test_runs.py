@@ -89,14 +89,13 @@ def test_checkpoint_never_loads_pickles(tmp_path):
     runs.save_checkpoint(tmp_path, 1, {"x": np.zeros(2)}, {})
     npz = tmp_path / "ckpt_000000000001.npz"
     obj = np.array([{"evil": 1}], dtype=object)
-    import hashlib
     import io
     buf = io.BytesIO()
     np.savez(buf, x=obj)
     npz.write_bytes(buf.getvalue())
     man = tmp_path / "ckpt_000000000001.json"
     m = json.loads(man.read_text())
-    m["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    m["sha256"] = runs._checkpoint_sha256(buf.getvalue(), 1, m["info"])  # a consistent but hostile checkpoint
     man.write_text(json.dumps(m))
-    with pytest.raises(ValueError, match="pickle"):
+    with pytest.raises(runs.CheckpointError, match="pickle"):
         runs.latest_checkpoint(tmp_path)

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -69,6 +71,9 @@ def dispatch_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     loops do, the others succeed."""
     if cell.method.startswith("crash"):
         os._exit(3)  # like a segfault or the OOM killer: no exception, no status written
+    if cell.method.startswith("sleep"):  # a long cell: says which process runs it, then works for a minute
+        (run_dir / "pid").write_text(str(os.getpid()))
+        time.sleep(60)
     if cell.method.startswith("loop"):
         return loop_run(cell, budget, run_dir, resume)
     (bad_run if cell.method.startswith("bad") else ok_run)(cell, budget, run_dir, resume)
@@ -279,6 +284,48 @@ def test_process_sweep_survives_a_worker_that_dies(tmp_path, capsys):
     assert "1 done, 1 not done, of 2 cells" in capsys.readouterr().out
 
 
+_SWEEP = """
+import sys
+from common import sweep
+from verify.test_sweep import make_experiment
+exp = make_experiment(methods=("sleep_a", "sleep_b"), seeds=(0,))
+sys.exit(sweep.main(["toy", "--budget", "smoke", "--workers", "2", "--runs-root", sys.argv[1]],
+                    experiments={"toy": exp}))
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's prctl")
+def test_killing_the_sweep_kills_its_workers(tmp_path):
+    """A sweep killed with SIGKILL used to leave its workers running their cells (racing a rerun)."""
+    root = tmp_path / "runs"
+    main = subprocess.Popen([sys.executable, "-c", _SWEEP, str(root)], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    pid_files = [c.run_dir(root) / "pid" for c in make_experiment(methods=("sleep_a", "sleep_b"), seeds=(0,))
+                 .cells("smoke")]
+    t0 = time.time()
+    while not all(p.exists() for p in pid_files) and time.time() - t0 < 120:
+        assert main.poll() is None
+        time.sleep(0.05)
+    workers = [int(p.read_text()) for p in pid_files]
+    assert all(_alive(w) for w in workers) and main.pid not in workers
+    main.send_signal(signal.SIGKILL)
+    main.wait()
+    t0 = time.time()
+    while any(_alive(w) for w in workers) and time.time() - t0 < 10:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
+    for p in pid_files:  # and their cells can be run again at once: the dead workers' locks are free
+        with runs.hold(p.parent):
+            pass
+
+
 def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
     """A folder holding a run that died before any checkpoint (config.json, status "running") is run again
     in place with ``resume=True`` (the loops' ``open_run`` would refuse it otherwise); a folder whose
@@ -292,10 +339,11 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
     assert sweep.main(["toy", "--budget", "smoke", "--workers", "1", "--runs-root", str(root)],
                       experiments={"toy": exp}) == 1
     assert runs.read_status(killed)["state"] == "done" and calls(killed) == ["resume=True"]
-    st = runs.read_status(changed)
-    assert st["state"] == "failed" and "different config" in st["message"], st
+    assert runs.read_status(changed)["state"] == "running"  # refused: the folder is left exactly as it was
+    assert not (changed / "error.txt").exists()
     assert runs.read_json(changed / "config.json") == {"seed": 1, "lr": 0.5}
-    assert "done 1, failed 1" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "done 1, failed 1" in out.out and "different config" in out.out + out.err
 
 
 def test_runs_of_another_budget_are_refused(tmp_path):

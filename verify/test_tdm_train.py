@@ -1,6 +1,6 @@
-"""Chapter 5 through the real loop: a short pinned run per method (TDM, the dense DDPG baseline, the
-model-based baseline), TDM's checkpoint/resume, the command line's errors, and the grids against
-the thesis's settings."""
+"""Chapter 5 through the real loop: first updates pinned per method and a deterministic short run
+(TDM, the dense DDPG baseline, the model-based baseline, HER, DDPG-sparse), TDM's checkpoint/resume,
+the command line's errors, and the grids against the thesis's settings."""
 
 import subprocess
 import sys
@@ -14,12 +14,11 @@ from common.config import ConfigError, replace
 from common.loop import LoopConfig
 from papers.tdm_iclr18 import experiments, hparams
 from papers.tdm_iclr18.experiments import run_one, split
+from verify import pins
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "reacher7dof"
-SMALL = {"tdm": {"goal_candidates": 64}, "agent": {"updates_per_step": 2, "actor_hidden": (64, 64),
-                                                    "critic_hidden": (64, 64)},
-         "mb": {"norm_rollouts": 2, "n_sequences": 32, "hidden": (64, 64)}, "her": {}, "loop": {}}
+SMALL = pins.TDM_SMALL
 
 
 def _loop(**kw):
@@ -35,14 +34,22 @@ def short_run(request, tmp_path_factory):
     return request.param, d
 
 
-def test_short_run_regression(short_run, num_regression):
-    """Each method's first 600 steps, pinned (seeded: network init, noise, env, minibatches)."""
+@pytest.mark.portable
+@pytest.mark.parametrize("method", ["tdm", "ddpg", "model_based", "her", "ddpg_sparse"])
+def test_first_updates_regression(method, tmp_path, num_regression):
+    """Each method's first 40 updates through the real loop, pinned at a tolerance that holds across
+    instruction sets (verify/pins.py; 600-step curves differed between CPU models: issue 20)."""
+    d = tmp_path / "run"
+    pins.FIRST_UPDATES[f"tdm_{method}"](d)
+    num_regression.check(pins.pin_values(d), basename=f"test_first_updates_regression_{method}",
+                         default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+
+
+def test_short_run_is_deterministic_on_this_machine(short_run, tmp_path):
+    """Each method's 600-step run again in the same session: bitwise-equal metrics and checkpoints."""
     method, d = short_run
-    m = runs.read_metrics(d / "metrics.csv")
-    loss = "model_loss" if method == "model_based" else "critic_loss"
-    num_regression.check({k: m[k] for k in ("env_steps", "episodes", "eval_return", "eval_final_distance", loss)},
-                         basename=f"test_short_run_regression_{method}",
-                         default_tolerance={"rtol": 1e-3, "atol": 1e-4})
+    run_one(TASK, 0, method, SMALL, _loop(), tmp_path / "again", False, {"budget": "test"})
+    pins.assert_same_run(d, tmp_path / "again")
 
 
 def test_short_run_records_what_ran(short_run):

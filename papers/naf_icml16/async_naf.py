@@ -192,6 +192,7 @@ def _report_dead(procs: list, host: dict, name: str, run_dir: Path) -> None:
             runs.write_status(run_dir, "running", msg)
 
 
+@runs.exclusive
 def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Path, seed: int,
               record: Mapping[str, Any] | None = None, resume: bool = False, name: str = "",
               meta: dict | None = None, on_update=None) -> dict:
@@ -228,8 +229,9 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
         carry = carry._replace(agent=jax.tree_util.tree_map(jnp.asarray, agent_state), key=jnp.asarray(arrays["key"]))
         replay = replay_from_host(replay, {k[7:]: v for k, v in arrays.items() if k.startswith("replay/")})
         host = {**info["host"], "restarts": info["host"]["restarts"] + 1}
-        log.load()
-        log.rows = [r for r in log.rows if int(float(r["updates"])) <= host["updates"]]
+        repaired = log.resume(info.get("metrics_rows"), host["updates"], step_column="updates")
+        if repaired:
+            _progress(name, repaired)
         _progress(name, f"resumed at update {host['updates']} ({host['env_steps']} env steps)")
     flat, _ = ravel_pytree(_policy_tree(carry.agent))
     n_params = int(flat.size)
@@ -334,7 +336,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
             if host["updates"] >= next_ckpt:
                 next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-                _save(ckpt_dir, carry, replay, host, t0)
+                _save(ckpt_dir, carry, replay, host, t0, log)
             if cfg.progress_every_s and time.perf_counter() - last_print > cfg.progress_every_s:
                 last_print = time.perf_counter()
                 rate = (host["updates"] - u_train0) / max(last_print - t_train0, 1e-9)
@@ -352,7 +354,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
         shm.unlink()
     mans = runs.list_checkpoints(ckpt_dir)
     if not mans or runs.read_json(mans[-1])["step"] != host["updates"]:
-        _save(ckpt_dir, carry, replay, host, t0)
+        _save(ckpt_dir, carry, replay, host, t0, log)
     dead = f"collectors that died: {host['dead']}" if host["dead"] else ""
     runs.write_status(run_dir, "done", dead)
     runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0, dead_collectors=host["dead"],
@@ -360,11 +362,12 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     return log.rows[-1] if log.rows else {}
 
 
-def _save(ckpt_dir: Path, carry: Carry, replay, host: dict, t0: float) -> None:
+def _save(ckpt_dir: Path, carry: Carry, replay, host: dict, t0: float, log: runs.MetricsLog) -> None:
     agent = jax.device_get(carry.agent)
     arrays = {**{f"agent/{k}": v for k, v in runs.flatten_tree(agent).items()},
               **{f"replay/{k}": v for k, v in replay_to_host(replay).items()}, "key": np.asarray(carry.key)}
-    runs.save_checkpoint(ckpt_dir, host["updates"], arrays, {"host": {**host, "wall_time": time.perf_counter() - t0}})
+    runs.save_checkpoint(ckpt_dir, host["updates"], arrays, {"host": {**host, "wall_time": time.perf_counter() - t0}},
+                         metrics=log, step_path=("host", "updates"))
 
 
 # ----------------------------------------------------------------------------------------------

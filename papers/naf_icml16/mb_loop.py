@@ -260,6 +260,7 @@ def _batch_policy(greedy, agent_state, obs: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
+@runs.exclusive
 def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig, loop: LoopConfig,
                run_dir: str | Path, seed: int, record: Mapping[str, Any], metric_names: tuple[str, ...] = METRIC_NAMES,
                resume: bool = False, obs_fn: Callable[[Any], np.ndarray] = flat_obs, name: str = "",
@@ -321,8 +322,9 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
         env.reset(seed=seed)
         env.unwrapped.np_random.bit_generator.state = info["env_rng"]
         obs, _ = env.reset()
-        log.load()
-        log.truncate(host["env_steps"])
+        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
+        if repaired:
+            _progress(name, repaired)
         _progress(name, f"resumed at env step {host['env_steps']} from {runs.list_checkpoints(ckpt_dir)[-1].name}")
 
     t0 = time.perf_counter() - host["wall_time"]
@@ -457,7 +459,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // loop.checkpoint_every + 1) * loop.checkpoint_every
-                _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0)
+                _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0, log)
             if t < loop.total_steps:
                 obs, _ = env.reset()
                 ctrl, ep = begin_episode()
@@ -470,7 +472,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
             last_print, steps_at_print = now, t
     mans = runs.list_checkpoints(ckpt_dir)
     if not mans or runs.read_json(mans[-1])["step"] != host["env_steps"]:
-        _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0)
+        _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0, log)
     runs.write_status(run_dir, "done")
     runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0)
     return log.rows[-1] if log.rows else {}
@@ -535,7 +537,8 @@ def _windows_to_arrays(mb: dict) -> dict:
     return out
 
 
-def _save(ckpt_dir: Path, carry: MBCarry, nn_state, rmodel, mb: dict, host: dict, env, rng, t0: float) -> None:
+def _save(ckpt_dir: Path, carry: MBCarry, nn_state, rmodel, mb: dict, host: dict, env, rng, t0: float,
+          log: runs.MetricsLog) -> None:
     """Write a checkpoint; a non-finite agent state is never saved (the last good one stays)."""
     if not _all_finite(carry.agent):
         msg = f"non-finite agent state at env step {host['env_steps']}; no checkpoint written, the last good one is kept"
@@ -555,7 +558,7 @@ def _save(ckpt_dir: Path, carry: MBCarry, nn_state, rmodel, mb: dict, host: dict
     info = {"host": {**host, "wall_time": time.perf_counter() - t0},
             "env_rng": env.unwrapped.np_random.bit_generator.state, "mb_rng": rng.bit_generator.state,
             "windows": {w: len(mb[w]) for w in WINDOWS}}
-    runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays, info)
+    runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays, info, metrics=log)
 
 
 def _sub(arrays: dict, prefix: str) -> dict:

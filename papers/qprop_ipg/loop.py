@@ -139,6 +139,7 @@ def make_fns(cfg: IPGConfig):
     return (jax.jit(ipg.store, donate_argnums=0), jax.jit(fit, donate_argnums=0), jax.jit(update))
 
 
+@runs.exclusive
 def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Path, seed: int, record: dict,
             resume: bool = False, name: str = "", meta: dict | None = None) -> dict:
     """Train the IPG-family member ``cfg`` on ``task`` into ``run_dir``; returns the last metrics row."""
@@ -174,8 +175,9 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
         rng.bit_generator.state = info["rng"]
         env.unwrapped.np_random.bit_generator.state = info["env_rng"]
         host = info["host"]
-        log.load()
-        log.truncate(host["env_steps"])
+        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
+        if repaired:
+            _progress(name, repaired)
         _progress(name, f"resumed at env step {host['env_steps']} (iteration {host['iterations']})")
     store_j, fit_j, update_j = make_fns(cfg)
     t0 = time.perf_counter() - host["wall_time"]
@@ -188,7 +190,7 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
                   "key": np.asarray(state.key), "baseline_w": np.asarray(w)}
         runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays,
                              {"host": {**host, "wall_time": time.perf_counter() - t0}, "rng": rng.bit_generator.state,
-                              "env_rng": env.unwrapped.np_random.bit_generator.state})
+                              "env_rng": env.unwrapped.np_random.bit_generator.state}, metrics=log)
 
     while host["env_steps"] < loop.total_steps:
         ts = time.perf_counter()

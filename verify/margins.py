@@ -1,0 +1,231 @@
+"""The learning tests' configurations, and the measurement behind their margins.
+
+``verify/test_loop.py``, ``test_naf_train.py`` and ``test_qprop_train.py`` assert that a learner
+got better on a real task. A short run's curve differs between CPU models (float rounding in XLA's
+kernels, amplified by training: issue 20), so each assertion uses a statistic that is robust to
+that (the best of the last k evaluations, a mean over the last iterations) and a threshold set
+from this measurement: every case below, for 5 seeds, under this CPU's own instruction set and
+under XLA's SSE4.2 code (``--xla_cpu_max_isa=SSE4_2``, what an older or different CPU runs).
+
+    python -m verify.margins                       # all cases x seeds 0-4 x {native, SSE4_2}
+    python -m verify.margins --cases ddpg --seeds 0,1
+    python -m verify.margins --one ddpg --seed 3 --isa SSE4_2 --out DIR   # one run (used internally)
+
+Writes ``verify/results/learning_margins.csv``: one row per (case, isa, seed) with the statistic
+each test asserts on and whether today's assertion holds. Each run is its own process, since XLA
+reads its flags when JAX starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+OUT_CSV = REPO / "verify" / "results" / "learning_margins.csv"
+ISAS = ("native", "SSE4_2")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One learning test: how to run a seed into a folder, and the statistics its assertion reads."""
+
+    name: str
+    run: Callable[[int, Path], None]
+    stats: Callable[[dict], dict]
+    holds: Callable[[dict], bool]  # the test's assertion on ``stats``
+    what: str
+
+
+# ----------------------------------------------------------------------------- DDPG, InvertedPendulum-v5
+DDPG_TASK = "InvertedPendulum-v5"
+
+
+def ddpg_loop(**kw):
+    from common.config import replace
+    from common.loop import LoopConfig
+
+    base = dict(total_steps=6000, learning_starts=500, eval_every=1000, eval_episodes=5, checkpoint_every=1000,
+                progress_every_s=0.0)
+    return replace(LoopConfig(), {**base, **kw})
+
+
+def ddpg_run(seed: int, d: Path) -> None:
+    from common.experiments import run_ddpg
+
+    run_ddpg(DDPG_TASK, seed, "cleanrl", {}, ddpg_loop(), d, False, {"budget": "test"})
+
+
+def ddpg_stats(m: dict) -> dict:
+    ev = m["eval_return"]
+    return {"first": float(ev[0]), "last": float(ev[-1]), "best_last3": float(ev[-3:].max())}
+
+
+def ddpg_holds(s: dict) -> bool:
+    return s["best_last3"] > DDPG_FLOOR
+
+
+# Uniform-random actions score about 5 (common/tasks/README.md), the maximum is 1,000; the first
+# evaluation (after 500 updates) scores 9-70. See learning_margins.csv for the measured spread.
+DDPG_FLOOR = 100.0
+
+# ----------------------------------------------------------------------------- NAF, chapter-3 cartpole
+NAF_TASK = "cartpole"
+
+
+def naf_loop(**kw):
+    from common.config import replace
+    from common.loop import LoopConfig
+
+    base = dict(total_steps=4000, learning_starts=1000, eval_every=1000, eval_episodes=3, checkpoint_every=2000,
+                progress_every_s=0.0)
+    return replace(LoopConfig(), {**base, **kw})
+
+
+def naf_run(seed: int, d: Path) -> None:
+    from papers.naf_icml16.experiments import run_one
+
+    run_one(NAF_TASK, seed, "naf", {}, naf_loop(), d, False, {"budget": "test"})
+
+
+def naf_stats(m: dict) -> dict:
+    ev = m["eval_return"]
+    return {"first": float(ev[0]), "last": float(ev[-1]), "best_last3": float(ev[-3:].max())}
+
+
+# A uniform-random cartpole agent scores -2.15 (common/tasks/README_ch3.md); NAF's best in Table 3.2
+# is -0.604. The first evaluation is before any update.
+NAF_GAIN = 0.3
+
+
+def naf_holds(s: dict) -> bool:
+    return s["best_last3"] > s["first"] + NAF_GAIN
+
+
+# ----------------------------------------------------------------------------- TRPO / Q-Prop, InvertedPendulum-v5
+QPROP_SMALL = {"policy_hidden": (32, 32), "critic_hidden": (32, 32), "batch_size": 1000}
+QPROP_FLOORS = {"trpo-pi": 80.0, "qprop-pi": 30.0}
+
+
+def qprop_run_fn(method: str) -> Callable[[int, Path], None]:
+    def run(seed: int, d: Path, iters: int = 20) -> None:
+        from papers.qprop_ipg import loop
+        from papers.qprop_ipg.hparams import ipg_config
+
+        cfg = ipg_config(DDPG_TASK, method, **QPROP_SMALL)
+        lcfg = loop.BatchLoopConfig(total_steps=cfg.batch_size * iters, eval_every=2, eval_episodes=2,
+                                    checkpoint_every=2, progress_every_s=0.0)
+        loop.run_ipg(DDPG_TASK, cfg, lcfg, d, seed, {"budget": "test"})
+
+    return run
+
+
+def qprop_stats(m: dict) -> dict:
+    tr = m["train_return"]
+    return {"first": float(tr[0]), "last2_mean": float(np.mean(tr[-2:]))}
+
+
+def qprop_holds_fn(method: str) -> Callable[[dict], bool]:
+    return lambda s: s["first"] < 10.0 and s["last2_mean"] > QPROP_FLOORS[method]
+
+
+CASES = {
+    "ddpg": Case("ddpg", ddpg_run, ddpg_stats, ddpg_holds,
+                 f"DDPG cleanrl, {DDPG_TASK}, 6,000 steps: best of the last 3 evals > {DDPG_FLOOR}"),
+    "naf": Case("naf", naf_run, naf_stats, naf_holds,
+                f"NAF, {NAF_TASK}, 4,000 steps: best of the last 3 evals > first + {NAF_GAIN}"),
+    **{m: Case(m, qprop_run_fn(m), qprop_stats, qprop_holds_fn(m),
+               f"{m}, {DDPG_TASK}, 20 iterations of 1,000: mean train return of the last 2 > {QPROP_FLOORS[m]}")
+       for m in QPROP_FLOORS},
+}
+
+
+# ----------------------------------------------------------------------------- measurement
+def _one(case: str, seed: int, out: Path) -> None:
+    """Run one case in this process (XLA_FLAGS already set by the parent) and write its stats as JSON."""
+    from common import runs
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp) / "run"
+        t0 = time.perf_counter()
+        CASES[case].run(seed, d)
+        m = runs.read_metrics(d / "metrics.csv")
+    stats = CASES[case].stats(m)
+    stats["seconds"] = round(time.perf_counter() - t0, 1)
+    out.write_text(json.dumps(stats))
+
+
+def xla_flags(isa: str) -> str:
+    base = "--xla_cpu_experimental_ynn_fusion_type="  # as verify/conftest.py sets for the tests
+    return base if isa == "native" else f"{base} --xla_cpu_max_isa={isa}"
+
+
+def measure(cases: list[str], seeds: list[int], isas: list[str]) -> list[dict]:
+    rows = []
+    for case in cases:
+        for isa in isas:
+            for seed in seeds:
+                with tempfile.TemporaryDirectory() as tmp:
+                    out = Path(tmp) / "stats.json"
+                    env = {**os.environ, "XLA_FLAGS": xla_flags(isa), "MUJOCO_GL": "egl", "PYTHONHASHSEED": "0"}
+                    r = subprocess.run([sys.executable, "-m", "verify.margins", "--one", case, "--seed", str(seed),
+                                        "--out", str(out)], cwd=REPO, env=env, capture_output=True, text=True)
+                    if r.returncode != 0:
+                        raise SystemExit(f"{case} seed {seed} ({isa}) failed:\n{r.stderr[-3000:]}")
+                    stats = json.loads(out.read_text())
+                row = {"case": case, "isa": isa, "seed": seed, **stats, "holds": CASES[case].holds(stats)}
+                print(json.dumps(row), flush=True)
+                rows.append(row)
+    return rows
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    from common import runs
+
+    cols = ["case", "isa", "seed", *sorted({k for r in rows for k in r} - {"case", "isa", "seed", "holds", "seconds"}),
+            "holds", "seconds"]
+    lines = [",".join(cols)] + [",".join(str(r.get(c, "")) for c in cols) for r in rows]
+    runs.atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_csv(path: Path = OUT_CSV) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m verify.margins", description=__doc__.split("\n\n")[0])
+    p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {list(CASES)}")
+    p.add_argument("--seeds", default="0,1,2,3,4")
+    p.add_argument("--isas", default=",".join(ISAS), help="native and/or XLA ISA names (SSE4_2, AVX, AVX2)")
+    p.add_argument("--csv", default=str(OUT_CSV))
+    p.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.one:
+        _one(a.one, a.seed, Path(a.out))
+        return 0
+    cases = a.cases.split(",")
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        p.error(f"unknown case(s) {unknown}; known: {list(CASES)}")
+    rows = measure(cases, [int(s) for s in a.seeds.split(",")], a.isas.split(","))
+    write_csv(rows, Path(a.csv))
+    print(f"wrote {a.csv}: {sum(r['holds'] for r in rows)} of {len(rows)} runs satisfy today's assertions")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
