@@ -72,7 +72,7 @@ def dispatch_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     if cell.method.startswith("crash"):
         os._exit(3)  # like a segfault or the OOM killer: no exception, no status written
     if cell.method.startswith("sleep"):  # a long cell: says which process runs it, then works for a minute
-        (run_dir / "pid").write_text(str(os.getpid()))
+        runs.atomic_write_text(run_dir / "pid", str(os.getpid()))
         time.sleep(60)
     if cell.method.startswith("loop"):
         return loop_run(cell, budget, run_dir, resume)
@@ -289,7 +289,7 @@ import sys
 from common import sweep
 from verify.test_sweep import make_experiment
 exp = make_experiment(methods=("sleep_a", "sleep_b"), seeds=(0,))
-sys.exit(sweep.main(["toy", "--budget", "smoke", "--workers", "2", "--runs-root", sys.argv[1]],
+sys.exit(sweep.main(["toy", "--budget", "smoke", "--workers", "2", "--runs-root", sys.argv[1], "--backend", sys.argv[2]],
                     experiments={"toy": exp}))
 """
 
@@ -302,11 +302,25 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's prctl")
-def test_killing_the_sweep_kills_its_workers(tmp_path):
-    """A sweep killed with SIGKILL used to leave its workers running their cells (racing a rerun)."""
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_killing_the_sweep_kills_its_workers(tmp_path, backend):
+    """A sweep killed with SIGKILL used to leave its process workers running their cells (racing a rerun);
+    they now get the kernel's parent-death signal. A local Ray instance ends its task workers when
+    its driver dies (checked here too)."""
     root = tmp_path / "runs"
-    main = subprocess.Popen([sys.executable, "-c", _SWEEP, str(root)], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    main = subprocess.Popen([sys.executable, "-c", _SWEEP, str(root), backend], cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        _kill_and_check(main, root)
+    finally:  # Ray's dashboard and runtime-env agents outlive their driver (not workers): end them here
+        try:
+            os.killpg(main.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _kill_and_check(main: subprocess.Popen, root: Path) -> None:
     pid_files = [c.run_dir(root) / "pid" for c in make_experiment(methods=("sleep_a", "sleep_b"), seeds=(0,))
                  .cells("smoke")]
     t0 = time.time()
@@ -318,7 +332,7 @@ def test_killing_the_sweep_kills_its_workers(tmp_path):
     main.send_signal(signal.SIGKILL)
     main.wait()
     t0 = time.time()
-    while any(_alive(w) for w in workers) and time.time() - t0 < 10:
+    while any(_alive(w) for w in workers) and time.time() - t0 < 30:
         time.sleep(0.05)
     assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
     for p in pid_files:  # and their cells can be run again at once: the dead workers' locks are free
