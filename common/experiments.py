@@ -62,7 +62,7 @@ def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 
 
 # Budgets of ddpg_invpendulum. InvertedPendulum-v5 episodes last up to 1,000 steps (reward 1 per
-# step upright), so 1,000 is the maximum return. "local" takes 5-10 minutes per seed on 2 cores;
+# step upright), so 1,000 is the maximum return. "local" takes 5-10 minutes per seed on 2 cores (5 seeds; the committed results have 3);
 # "paper" is the 1M-step budget of the TD3 paper's comparison.
 _LOCAL_LOOP = {"loop.learning_starts": 1_000, "loop.eval_every": 2_500, "loop.eval_episodes": 10,
                "loop.checkpoint_every": 5_000}
@@ -70,7 +70,7 @@ _INVPENDULUM = {
     "smoke": Grid(("InvertedPendulum-v5",), ("ddpg",), (0,), overrides={
         "preset": "cleanrl", "loop.total_steps": 1_500, "loop.learning_starts": 500, "loop.eval_every": 500,
         "loop.eval_episodes": 2, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}),
-    "local": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2), overrides={
+    "local": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2, 3, 4), overrides={  # issue 15: 5 seeds
         "preset": "cleanrl", "loop.total_steps": 50_000, **_LOCAL_LOOP}),
     "paper": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2, 3, 4), overrides={
         "preset": "cleanrl", "loop.total_steps": 1_000_000, "loop.eval_every": 5_000}),

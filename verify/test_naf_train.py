@@ -92,7 +92,7 @@ def test_experiment_grids_match_the_thesis():
     assert TABLE_3_2_NUMBERS[("cheetah", "ddpg")] == {"best_return": 8.23, "episodes_to_within": 1590}
     local = EXPERIMENTS["table_3_2"].cells("local")
     assert {(c.task, c.method) for c in local} == {(t, m) for t in ("cartpole", "reacher", "peg") for m in ("ddpg", "naf")}
-    assert len(local) == 18
+    assert len(local) == 30  # 3 tasks x 2 methods x 5 seeds (issue 15)
     steps = {c.task: c.overrides_dict["loop.total_steps"] for c in local}
     assert steps == {"cartpole": 20_000, "reacher": 30_000, "peg": 20_000}
     paper = EXPERIMENTS["table_3_2"].cells("paper")
@@ -171,12 +171,12 @@ def test_algorithm_2_and_async_grids():
     eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
     assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "naf-bn0": 200,
                    "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60, "ilqg_0.5-true-bn0": 100,
-                   "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60} and len(local) == 33
+                   "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60} and len(local) == 55  # 11 methods x 5 seeds
     f34 = EXPERIMENTS["fig_3_4"].cells("paper")
     assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
     assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}
     f37 = EXPERIMENTS["fig_3_7"].cells("local")
-    assert sorted({workers_of(c.method) for c in f37}) == [1, 2, 4] and len(f37) == 9
+    assert sorted({workers_of(c.method) for c in f37}) == [1, 2, 4] and len(f37) == 15  # 3 x 5 seeds
     assert all(c.overrides_dict["async.time_scale"] == 1.0 for c in f37)  # the robots' 20 Hz / 100 Hz
     with pytest.raises(ConfigError, match="w<workers>"):
         workers_of("w0")

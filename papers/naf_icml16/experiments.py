@@ -188,9 +188,12 @@ def _grid(budget: str, task_list, methods, seeds, **kw) -> Grid:
 
 
 _LOCAL_TASKS = ("cartpole", "reacher", "peg")
+# Local grids of the learning experiments run 5 seeds (issue 15: a verdict needs intervals over at least 5;
+# the committed results of earlier sessions have 3). The thesis's own seed counts are not given for chapter 3.
+LOCAL_SEEDS = (0, 1, 2, 3, 4)
 _TABLE_3_2_GRIDS = {
     "smoke": _grid("smoke", ("cartpole",), ("ddpg", "naf"), (0,)),
-    "local": _grid("local", _LOCAL_TASKS, ("ddpg", "naf"), (0, 1, 2)),
+    "local": _grid("local", _LOCAL_TASKS, ("ddpg", "naf"), LOCAL_SEEDS),
     "paper": _grid("paper", TASKS, ("ddpg", "naf"), (0, 1, 2, 3, 4)),
 }
 
@@ -200,7 +203,7 @@ _TABLE_3_2_GRIDS = {
 # episodes: 20,000 with the precision noise) of canada2d, NAF and NAF-P only (DDPG has no canada2d run locally).
 _FIG_3_3_GRIDS = {
     "smoke": _grid("smoke", ("canada2d",), ("naf", "naf_p"), (0,), overrides={"agent.precision_start": 300}),
-    "local": Grid(("canada2d",), ("naf", "naf_p"), (0, 1, 2),
+    "local": Grid(("canada2d",), ("naf", "naf_p"), LOCAL_SEEDS,
                   task_overrides={"canada2d": {**loop_overrides("local", "canada2d"), "loop.total_steps": 70_000}}),
     "paper": _grid("paper", ("canada2d", "reacher", "peg"), ("ddpg", "naf", "naf_p"), (0, 1, 2, 3, 4)),
 }
@@ -225,6 +228,8 @@ _SWEEP = _sweep_methods()
 _SWEEP_GRIDS = {
     "smoke": _grid("smoke", ("cartpole",), tuple(_SWEEP)[:2], (0,),
                    method_overrides={m: _SWEEP[m] for m in tuple(_SWEEP)[:2]}),
+    # one seed per point: a hyperparameter search that picks the sweep point, not a verdict (those come from
+    # table_3_2's seeds at the chosen point)
     "local": _grid("local", ("cartpole",), tuple(_SWEEP), (0,), method_overrides=_SWEEP),
     "paper": _grid("paper", TASKS, tuple(_SWEEP), (0, 1, 2), method_overrides=_SWEEP),
 }
@@ -253,7 +258,7 @@ _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg
                            "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
-    "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), (0, 1, 2),
+    "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), LOCAL_SEEDS,
                   task_overrides={"reacher_single": {**loop_overrides("local", "reacher_single"), "loop.eval_every": 500}},
                   method_overrides={m: _episodes("reacher_single", n) for m, n in _FIG_3_4_LOCAL_EPISODES.items()}),
     "paper": Grid(("reacher_single", "gripper_single"),
@@ -271,7 +276,7 @@ _MPC = {"mb.ilqg_replan_every": 10}
 _TABLE_3_3_METHODS = ("naf", "ilqg_0.5-true", "imr-true", "imr_ilqg_0.5-true", "imr_ilqg_1-true")
 _TABLE_3_3_GRIDS = {
     "smoke": Grid(("reacher",), ("naf", "imr-true"), (0,), overrides=_MB_SMOKE),
-    "local": Grid(("reacher",), ("naf-bn0", "imr-true-bn0"), (0, 1, 2),
+    "local": Grid(("reacher",), ("naf-bn0", "imr-true-bn0"), LOCAL_SEEDS,
                   task_overrides={"reacher": loop_overrides("local", "reacher")},
                   method_overrides={"naf-bn0": _episodes("reacher", 300), "imr-true-bn0": _episodes("reacher", 100)}),
     "paper": _grid("paper", ("reacher", "canada2d", "cheetah"), _TABLE_3_3_METHODS, (0, 1, 2, 3, 4),
@@ -285,7 +290,7 @@ TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
                      for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row, strict=True)}
 
 # Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
-# (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 3 seeds; run
+# (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 5 seeds; run
 # one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
 _ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every": 1_500,
                 "async.eval_episodes": 5, "async.checkpoint_every": 15_000}
@@ -293,7 +298,7 @@ _FIG_3_7_GRIDS = {
     "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
                   overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
                              "async.eval_every": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
-    "local": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2), overrides=_ASYNC_LOCAL),
+    "local": Grid(("reacher7dof",), ("w1", "w2", "w4"), LOCAL_SEEDS, overrides=_ASYNC_LOCAL),
     "paper": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2, 3, 4),
                   overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every": 30_000}),
 }

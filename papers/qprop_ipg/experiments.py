@@ -83,7 +83,8 @@ LOCAL_TABLE_METHODS = ("trpo-pi", "qprop-pi", "ipg_nu0.2-pi", "ipg_nu0.2-rand")
 FIG_4_1A_METHODS = ("qprop-pi", "ipg_beta_rand05000", "ipg_beta_rand30000", "ipg_beta_last30000")
 FIG_4_1B_METHODS = ("ipg_nu1-pi", "ipg_nu1-ou", "ddpg", "qprop-pi")
 FIG_4_2_METHODS = ("ipg_cv_nu0.2-pi", "qprop-pi", "trpo-pi")
-SEEDS = (0, 1, 2)  # 4.4: "results presented for the average over three seeds"
+SEEDS = (0, 1, 2)  # 4.4: "results presented for the average over three seeds" (the paper budget)
+LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at least 5 seeds
 
 
 def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[str, ...],
@@ -95,7 +96,7 @@ def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[
                            "loop.eval_episodes": 1, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}}
     smoke_m = tuple(m for m in local_methods if m != "ddpg")[:2]
     return {"smoke": grid(local_tasks, smoke_m, (0,), SMOKE, smoke_ddpg),
-            "local": grid(local_tasks, local_methods, SEEDS, LOCAL, _ddpg_loop(LOCAL)),
+            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL)),
             "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(PAPER))}
 
 

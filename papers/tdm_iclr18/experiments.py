@@ -104,6 +104,8 @@ LOCAL_TDM = {"agent.updates_per_step": 5, "tdm.goal_candidates": 1_000}
 SMOKE_TDM = {"agent.updates_per_step": 2, "tdm.goal_candidates": 64}
 SMOKE_MB = {"mb.norm_rollouts": 2, "mb.n_sequences": 32}
 _ALGO = {m: {"algo": m} for m in ALGOS}
+LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at least 5 seeds
+PAPER_SEEDS = (0, 1, 2)  # Fig. 5.2: "mean across 3 random seeds"
 
 
 def _fig_5_2() -> dict[str, Grid]:
@@ -111,9 +113,9 @@ def _fig_5_2() -> dict[str, Grid]:
         "smoke": Grid(("reacher7dof",), ALGOS, (0,), overrides=SMOKE_LOOP,
                       method_overrides={"tdm": {"algo": "tdm", **SMOKE_TDM}, "ddpg": _ALGO["ddpg"],
                                         "model_based": {"algo": "model_based", **SMOKE_MB}}),
-        "local": Grid(("reacher7dof", "pusher2d"), ALGOS, (0, 1, 2), overrides=LOCAL_LOOP,
+        "local": Grid(("reacher7dof", "pusher2d"), ALGOS, LOCAL_SEEDS, overrides=LOCAL_LOOP,
                       method_overrides={"tdm": {"algo": "tdm", **LOCAL_TDM}}),
-        "paper": Grid(TASKS, ALGOS, (0, 1, 2), overrides=PAPER_LOOP),
+        "paper": Grid(TASKS, ALGOS, PAPER_SEEDS, overrides=PAPER_LOOP),
     }
 
 
@@ -145,22 +147,22 @@ EXPERIMENTS = {
     "fig_5_3a": Experiment(
         name="fig_5_3a", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
         grids={"smoke": _variants("reacher7dof", _VEC, SMOKE_TDM, SMOKE_LOOP, (0,)),
-               "local": _variants("reacher7dof", _VEC, LOCAL_TDM, LOCAL_LOOP, (0, 1, 2)),
-               "paper": _variants("reacher7dof", _VEC, {}, PAPER_LOOP, (0, 1, 2))},
+               "local": _variants("reacher7dof", _VEC, LOCAL_TDM, LOCAL_LOOP, LOCAL_SEEDS),
+               "paper": _variants("reacher7dof", _VEC, {}, PAPER_LOOP, PAPER_SEEDS)},
         metric=Metric("final_distance", column="eval_final_distance", source="Fig. 5.3a (plotted only)"),
         description="Fig. 5.3a: vectorized vs scalar TDM supervision on the 7-DoF reacher"),
     "fig_5_3b": Experiment(
         name="fig_5_3b", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
         grids={"smoke": _variants("pusher2d", dict(list(_TAUS.items())[:2]), SMOKE_TDM, SMOKE_LOOP, (0,)),
-               "local": _variants("pusher2d", _TAUS, LOCAL_TDM, LOCAL_LOOP, (0, 1, 2)),
-               "paper": _variants("pusher2d", _TAUS, {}, PAPER_LOOP, (0, 1, 2))},
+               "local": _variants("pusher2d", _TAUS, LOCAL_TDM, LOCAL_LOOP, LOCAL_SEEDS),
+               "paper": _variants("pusher2d", _TAUS, {}, PAPER_LOOP, PAPER_SEEDS)},
         metric=Metric("final_distance", column="eval_final_distance", source="Fig. 5.3b (plotted only)"),
         description="Fig. 5.3b: TDM tau_max sweep on the pusher"),
     "fig_b_1": Experiment(
         name="fig_b_1", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
         grids={"smoke": _variants("ant_pos", dict(list(_IS.items())[:2]), {}, SMOKE_LOOP, (0,)),
-               "local": _variants("ant_pos", _IS, _NO_I, LOCAL_LOOP, (0, 1, 2)),
-               "paper": _variants("ant_pos", _IS, {}, PAPER_LOOP, (0, 1, 2))},
+               "local": _variants("ant_pos", _IS, _NO_I, LOCAL_LOOP, LOCAL_SEEDS),
+               "paper": _variants("ant_pos", _IS, {}, PAPER_LOOP, PAPER_SEEDS)},
         metric=Metric("final_distance", column="eval_final_distance", source="Fig. B.1 (plotted only)"),
         description="Fig. B.1: TDM updates per env step I on ant_pos"),
 }
