@@ -10,13 +10,20 @@ seed-averaged curve, and writes
   runs, the budget, the seeds and the machine;
 - ``<out>/<experiment>.csv``: the same summary, one row per (task, method, quantity);
 - ``<out>/<experiment>.png``: learning curves, x = environment steps, y = the metric's column,
-  the seed mean with a 95% bootstrap confidence band.
+  the seed mean with a 95% bootstrap confidence band;
+- ``<out>/<experiment>_seeds.csv``: one row per run (task, method, seed) with the per-run metrics
+  (:data:`SEED_COLUMNS`: final performance, normalized area under the evaluation curve, the
+  thesis's own measure), which the claims ledger (:mod:`common.claims`) reads;
+- ``<out>/<experiment>_curves.csv``: each run's evaluation curve (env steps, episodes, the
+  metric's column), so that later measures (steps to a threshold) need no rerun.
 
 The metric functions are pure and take numpy arrays; each docstring cites where the thesis
 defines it. Statistics over seeds: ``std`` is the sample standard deviation (``ddof=1``; NaN
 for one seed); confidence intervals are percentile bootstrap intervals over seeds with
 :data:`N_RESAMPLES` resamples from a fixed generator seed (:data:`BOOTSTRAP_SEED`), so a
-report is reproducible bit for bit.
+report is reproducible bit for bit. The per-run metrics table of the markdown shows the seed mean
+with a BCa interval (:func:`common.stats.mean_interval`) and warns when a cell has fewer than
+:data:`common.stats.MIN_SEEDS` seeds.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from common import runs
+from common import runs, stats
 from common.sweep import DEFAULT_RUNS_ROOT, Experiment, SweepError, get_experiment
 
 N_RESAMPLES = 10_000
@@ -115,6 +122,60 @@ def final_distance(distances: np.ndarray) -> float:
         raise ValueError(f"distances must be 1-D, got {d.shape}")
     d = d[~np.isnan(d)]
     return float(d[-1]) if d.size else math.nan
+
+
+FINAL_FRACTION = 0.1
+"""Final performance averages the evaluations in this last fraction of a run (issue 15)."""
+
+
+def _measured(steps: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    steps, values = np.asarray(steps, float), np.asarray(values, float)
+    if steps.shape != values.shape or steps.ndim != 1:
+        raise ValueError(f"steps {steps.shape} and values {values.shape} must be equal 1-D shapes")
+    ok = ~(np.isnan(steps) | np.isnan(values))
+    return steps[ok], values[ok]
+
+
+def final_performance(steps: np.ndarray, values: np.ndarray, fraction: float = FINAL_FRACTION) -> float:
+    """Mean of the evaluations in the last ``fraction`` of the run (issue 15's final performance).
+
+    The run is taken to span env steps ``0 .. steps[-1]`` (its last measured evaluation); the
+    evaluations at ``steps >= (1 - fraction) * steps[-1]`` are averaged, so at least the last
+    one is. Unlike the best evaluation (Table 3.2) or the peak of the mean curve (Table 4.2) this
+    is not biased upward by evaluation noise (Agarwal et al. 2021 report final scores too).
+
+    Args:
+      steps: env steps of each evaluation, shape ``[T]``.
+      values: the evaluation's measure (test reward, final distance), shape ``[T]``; NaN = not measured.
+    """
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    x, y = _measured(steps, values)
+    if not x.size:
+        return math.nan
+    return float(y[x >= (1.0 - fraction) * x[-1]].mean())
+
+
+def normalized_auc(steps: np.ndarray, values: np.ndarray) -> float:
+    """Area under the evaluation curve divided by its length in env steps (sample efficiency).
+
+    The trapezoid area between the first and the last measured evaluation, over
+    ``steps[-1] - steps[0]``: the curve's average height, in the measure's own units, so runs of
+    different lengths compare; a single evaluation gives its value.
+    """
+    x, y = _measured(steps, values)
+    if not x.size:
+        return math.nan
+    if x.size == 1 or x[-1] == x[0]:
+        return float(y[-1])
+    return float(np.sum((y[1:] + y[:-1]) * np.diff(x)) / 2.0 / (x[-1] - x[0]))
+
+
+def steps_to_threshold(steps: np.ndarray, values: np.ndarray, threshold: float, higher_is_better: bool = True) -> float:
+    """Env steps of the first evaluation at or past ``threshold`` (``>=``, or ``<=`` for a distance); NaN if never."""
+    x, y = _measured(steps, values)
+    hit = y >= threshold if higher_is_better else y <= threshold
+    return float(x[int(np.argmax(hit))]) if hit.any() else math.nan
 
 
 # ----------------------------------------------------------------------------- statistics over seeds
@@ -288,6 +349,10 @@ class Summary:
     """(task, method) -> aligned ``(env_steps [T], Y [seeds, T])`` of the metric column."""
     used: tuple[RunRecord, ...]
     notes: tuple[str, ...]
+    per_seed: tuple[Mapping[str, Any], ...] = ()
+    """One row per run that entered the numbers: :data:`SEED_COLUMNS`."""
+    evals: Mapping[tuple[str, str, int], Mapping[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    """(task, method, seed) -> the run's cut ``env_steps``, ``episodes`` and metric column."""
 
 
 def _cut(run: RunRecord, column: str, budget: float | None, budget_column: str) -> dict[str, np.ndarray]:
@@ -335,6 +400,8 @@ def summarize(experiment: Experiment, records: Sequence[RunRecord], budget: str 
     quantities: list[Quantity] = []
     curves: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
     used: list[RunRecord] = []
+    per_seed: list[dict[str, Any]] = []
+    evals: dict[tuple[str, str, int], dict[str, np.ndarray]] = {}
     for task, method in rows:
         group = sorted((r for r in done if (r.task, r.method) == (task, method)), key=lambda r: r.seed)
         paper = experiment.paper_numbers.get((task, method), {})
@@ -356,8 +423,50 @@ def summarize(experiment: Experiment, records: Sequence[RunRecord], budget: str 
         for q, value, std, (lo, hi) in _metric_values(metric.kind, metric.within, cut, metric.column,
                                                       curves.get((task, method))):
             quantities.append(Quantity(task, method, q, seeds, value, std, lo, hi, paper.get(q, math.nan)))
+        per_seed += _seed_rows(experiment, budget, task, method, cut, curves.get((task, method)))
+        for r, c in cut:
+            evals[(task, method, r.seed)] = {k: c[k] for k in ("env_steps", "episodes", metric.column)}
     return Summary(experiment, budget, str(runs_root), tuple(rows), tuple(quantities), curves, tuple(used),
-                   tuple(notes))
+                   tuple(notes), tuple(per_seed), evals)
+
+
+def _eval_episodes(config: Any) -> int | None:
+    """The ``eval_episodes`` recorded anywhere in a run's config.json (first found), if any."""
+    if isinstance(config, Mapping):
+        v = config.get("eval_episodes")
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            return int(v)
+        for x in config.values():
+            found = _eval_episodes(x)
+            if found is not None:
+                return found
+    return None
+
+
+def _seed_rows(experiment: Experiment, budget: str | None, task: str, method: str,
+               cut: list[tuple[RunRecord, dict[str, np.ndarray]]],
+               curve: tuple[np.ndarray, np.ndarray] | None) -> list[dict[str, Any]]:
+    """The per-run metrics of one (task, method): :data:`SEED_COLUMNS`."""
+    m = experiment.metric
+    col = m.column
+    peak = max_average_return(curve[1])[1] if (m.kind == "max_average_return" and curve is not None) else None
+    out = []
+    for k, (r, c) in enumerate(cut):
+        x, y = c["env_steps"], c[col]
+        row: dict[str, Any] = {
+            "experiment": experiment.name, "budget": budget or "", "task": task, "method": method, "seed": r.seed,
+            "env_steps": float(np.nanmax(x)) if x.size else math.nan,
+            "episodes": float(np.nanmax(c["episodes"])) if c["episodes"].size else math.nan,
+            "evaluations": int(np.sum(~np.isnan(y))), "eval_episodes": _eval_episodes(r.config),
+            "final": final_performance(x, y), "auc": normalized_auc(x, y)}
+        if m.kind == "best_and_episodes_to_within":
+            row["best_return"], row["episodes_to_within"] = best_and_episodes_to_within(c["episodes"], y, m.within)
+        elif m.kind == "max_average_return":
+            row["max_average_return"] = float(curve[1][k, peak]) if peak is not None else math.nan
+        elif m.kind == "final_distance":
+            row["final_distance"] = final_distance(y)
+        out.append(row)
+    return out
 
 
 def _metric_values(kind: str, within: float, cut: list[tuple[RunRecord, dict[str, np.ndarray]]], column: str,
@@ -498,6 +607,7 @@ def to_markdown(s: Summary) -> str:
         for q in qs:
             cells += [_ours(q), fmt(q.paper)]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += per_run_markdown(s)
     extra = sorted(set(e.paper_numbers) - set(s.rows))
     if extra:
         lines += ["", f"The thesis also reports {len(extra)} (task, method) pair(s) outside this budget's grid: "
@@ -506,6 +616,45 @@ def to_markdown(s: Summary) -> str:
         lines += ["", "Notes:", ""] + [f"- {_md(n)}" for n in s.notes]
     lines += ["", f"Learning curves: `{e.name}.png`; numbers as CSV: `{e.name}.csv`.", ""]
     return "\n".join(lines)
+
+
+def seeds_warning(counts: Sequence[int]) -> list[str]:
+    """The warning every table built from fewer than :data:`common.stats.MIN_SEEDS` seeds carries (issue 15)."""
+    few = sorted({n for n in counts if 0 < n < stats.MIN_SEEDS})
+    if not few:
+        return []
+    return [f"**Warning: built from fewer than {stats.MIN_SEEDS} seeds** (n = {'/'.join(map(str, few))} in some "
+            "cells): intervals over so few seeds are wide and cover the truth less often than 95%.", ""]
+
+
+def per_run_markdown(s: Summary) -> list[str]:
+    """Per-run metrics (issue 15): seed mean [95% BCa interval over seeds] of each :data:`SEED_COLUMNS` measure."""
+    m = s.experiment.metric
+    names = [("final", f"final {m.column} (last {FINAL_FRACTION:.0%})"), ("auc", f"{m.column} AUC / steps"),
+             *((q, QUANTITY_TEXT[q].format(within=m.within)) for q in m.quantities)]
+    by_cell: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for row in s.per_seed:
+        by_cell.setdefault((row["task"], row["method"]), []).append(row)
+    if not by_cell:
+        return []
+    lines = ["", "Per-run metrics: seed mean [95% BCa interval over seeds] (`common.stats.mean_interval`; "
+             f"`{s.experiment.name}_seeds.csv` has every seed); final = mean of the evaluations in the last "
+             f"{FINAL_FRACTION:.0%} of the run, AUC = area under the evaluation curve over its length in env steps.",
+             ""]
+    lines += seeds_warning([len(v) for v in by_cell.values()])
+    header = ["task", "method", "seeds", "test episodes per evaluation"] + [n for _, n in names]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for (task, method), rows in by_cell.items():
+        episodes = sorted({r["eval_episodes"] for r in rows if r.get("eval_episodes") is not None})
+        cells = [task, method, str(len(rows)), "/".join(map(str, episodes)) or "not recorded"]
+        for key, _ in names:
+            vals = [float(r.get(key, math.nan)) for r in rows]
+            p, lo, hi, _how = stats.mean_interval(vals)
+            cells.append(fmt(p) + (f" [{fmt(lo)}, {fmt(hi)}]" if np.isfinite(lo) and len(vals) > 1 else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    if any(r.get("eval_episodes") is not None and r["eval_episodes"] < 10 for r in s.per_seed):
+        lines += ["", "Some evaluations average fewer than 10 test episodes (issue 15 asks for at least 10)."]
+    return lines
 
 
 CSV_COLUMNS = ("experiment", "budget", "task", "method", "quantity", "n_seeds", "seeds", "value", "std",
@@ -521,6 +670,49 @@ def to_csv(s: Summary) -> str:
         nums = [q.value, q.std, q.ci_low, q.ci_high, q.paper]
         w.writerow([s.experiment.name, s.budget or "", q.task, q.method, q.quantity, q.n_seeds,
                     " ".join(map(str, q.seeds))] + ["" if not np.isfinite(v) else repr(float(v)) for v in nums])
+    return buf.getvalue()
+
+
+SEED_COLUMNS = ("experiment", "budget", "task", "method", "seed", "env_steps", "episodes", "evaluations",
+                "eval_episodes", "final", "auc", "best_return", "episodes_to_within", "max_average_return",
+                "final_distance")
+"""Columns of ``<experiment>_seeds.csv``. ``final``: :func:`final_performance` of the metric's
+column; ``auc``: :func:`normalized_auc`; then the thesis's own measure per seed (the columns of
+other metric kinds stay empty): ``best_return`` / ``episodes_to_within`` (Table 3.2),
+``max_average_return`` (Table 4.2: the seed's value at the evaluation where the seed-mean curve
+peaks, so the seeds' mean is the table's number), ``final_distance`` (Fig. 5.2)."""
+
+CURVE_COLUMNS = ("task", "method", "seed", "env_steps", "episodes", "value")
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float | np.floating):
+        return repr(float(v)) if np.isfinite(v) else ""
+    return str(v)
+
+
+def to_seeds_csv(s: Summary) -> str:
+    """The per-run metrics, one row per (task, method, seed): :data:`SEED_COLUMNS`; empty cells are NaN."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SEED_COLUMNS)
+    for row in s.per_seed:
+        w.writerow([_cell(row.get(c)) for c in SEED_COLUMNS])
+    return buf.getvalue()
+
+
+def to_curves_csv(s: Summary) -> str:
+    """Each run's evaluation curve (the metric's column as ``value``), one row per measured evaluation."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CURVE_COLUMNS)
+    col = s.experiment.metric.column
+    for (task, method, seed), c in s.evals.items():
+        for x, e, y in zip(c["env_steps"], c["episodes"], c[col], strict=True):
+            if np.isfinite(y):
+                w.writerow([task, method, seed, _cell(float(x)), _cell(float(e)), _cell(float(y))])
     return buf.getvalue()
 
 
@@ -572,6 +764,8 @@ class ReportFiles:
     markdown: Path
     csv: Path
     png: Path
+    seeds_csv: Path | None = None
+    curves_csv: Path | None = None
 
 
 def write_report(experiment: Experiment, runs_root: str | os.PathLike = DEFAULT_RUNS_ROOT,
@@ -593,9 +787,12 @@ def write_report(experiment: Experiment, runs_root: str | os.PathLike = DEFAULT_
         out_dir = paper_dir / "results" if paper_dir.is_dir() else Path(runs_root) / experiment.paper / \
             experiment.name / "report"
     out = Path(out_dir)
-    files = ReportFiles(out / f"{experiment.name}.md", out / f"{experiment.name}.csv", out / f"{experiment.name}.png")
+    files = ReportFiles(out / f"{experiment.name}.md", out / f"{experiment.name}.csv", out / f"{experiment.name}.png",
+                        out / f"{experiment.name}_seeds.csv", out / f"{experiment.name}_curves.csv")
     runs.atomic_write_text(files.markdown, to_markdown(s))
     runs.atomic_write_text(files.csv, to_csv(s))
+    runs.atomic_write_text(files.seeds_csv, to_seeds_csv(s))
+    runs.atomic_write_text(files.curves_csv, to_curves_csv(s))
     plot_curves(s, files.png)
     return files
 
@@ -614,7 +811,7 @@ def main(argv: Sequence[str] | None = None, experiments: Mapping[str, Experiment
     except (ReportError, SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {files.markdown}, {files.csv}, {files.png}")
+    print(f"wrote {files.markdown}, {files.csv}, {files.png}, {files.seeds_csv}, {files.curves_csv}")
     return 0
 
 
