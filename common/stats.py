@@ -296,3 +296,13 @@ def seeds_to_decide(point: float, low: float, high: float, n: int, bounds: tuple
         return math.inf
     w = point - low if point > bound else high - point
     return float(max(n, math.ceil(n * (w / effect) ** 2 - 1e-9)))  # (- 1e-9: 4 * 4.0000000001 is 16)
+
+
+def t_mean_interval(mean: float, std: float, n: int, confidence: float = CONFIDENCE) -> tuple[float, float, float]:
+    """``(mean, low, high)``: Student's t interval of a mean from its summary statistics (no per-seed values)."""
+    if n >= 1 and std == 0:
+        return mean, mean, mean
+    if n < 2:
+        return mean, math.nan, math.nan
+    h = float(scipy.stats.t.ppf(0.5 + confidence / 2.0, n - 1)) * std / math.sqrt(n)
+    return mean, mean - h, mean + h
