@@ -226,10 +226,6 @@ def _take(table: Mapping[str, Any], cls: type, where: str, convert: Mapping[str,
         raise ClaimsError(f"{where}: {e}") from None
 
 
-def _pairs(d: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
-    return tuple(sorted((str(k), v) for k, v in d.items()))
-
-
 def _source(d: Mapping[str, Any]) -> Source:
     return _take(d, Source, "source", {"where": lambda w: tuple(sorted((k, str(v)) for k, v in w.items())),
                                        "methods": lambda m: tuple(sorted((k, str(v)) for k, v in m.items()))})
@@ -316,8 +312,13 @@ class Sample:
         return bool(self.values)
 
 
-@cache
 def _read_csv(path: Path) -> tuple[dict[str, str], ...]:
+    st = path.stat()
+    return _read_csv_at(path, st.st_mtime_ns, st.st_size)
+
+
+@cache
+def _read_csv_at(path: Path, mtime_ns: int, size: int) -> tuple[dict[str, str], ...]:
     with open(path, newline="", encoding="utf-8") as f:
         return tuple(csv.DictReader(f))
 

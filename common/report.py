@@ -595,6 +595,7 @@ def to_markdown(s: Summary) -> str:
               "", ("Ours: mean ± sample std over seeds [95% percentile bootstrap CI over seeds, "
                    f"{N_RESAMPLES:,} resamples, generator seed {BOOTSTRAP_SEED}]; one seed shows its value "
                    "alone. Paper: the thesis's number; — where it gives none."), ""]
+    lines += seeds_warning([q.n_seeds for q in s.quantities])
     header = ["task", "method", "seeds"]
     for q in m.quantities:
         name = QUANTITY_TEXT[q].format(within=m.within)

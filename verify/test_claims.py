@@ -1,0 +1,324 @@
+"""common.claims (the ledger) and issue 15's per-run metrics: the verdict function on constructed cases,
+seed recovery from summaries, censoring, the ledger's names, byte-for-byte regeneration of the tables."""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import claims, report, stats, sweep
+from common.claims import Claim, Ledger, Source, verdict
+from verify.test_report import rows_from, table32_experiment, write_run
+
+INF = math.inf
+
+# ----------------------------------------------------------------------------- the verdict function
+
+
+@pytest.mark.parametrize("low, high, region, strict, expected", [
+    (0.1, 0.6, (0.0, INF), True, "consistent"),           # a better than b: the whole interval above 0
+    (-0.6, -0.1, (0.0, INF), True, "inconsistent"),       # wholly on the other side
+    (-0.2, 0.4, (0.0, INF), True, "undecided"),           # straddles 0
+    (-0.3, 0.0, (0.0, INF), True, "inconsistent"),        # at most 0 is not "better"
+    (0.0, 0.3, (0.0, INF), True, "undecided"),            # touches the bound from the thesis's side
+    (-0.5, -0.2, (-INF, 0.0), True, "consistent"),        # lower is better (episodes, distances)
+    (2.0, 3.0, (2.0, INF), False, "consistent"),          # a ratio at least 2 (closed)
+    (1.1, 1.9, (2.0, INF), False, "inconsistent"),
+    (0.4, 0.8, (0.0, 1.0), False, "consistent"),          # within a range
+    (1.2, 1.5, (0.0, 1.0), False, "inconsistent"),
+    (0.8, 1.2, (0.0, 1.0), False, "undecided"),
+    (math.nan, math.nan, (0.0, INF), True, "undecided"),  # no interval (one seed)
+])
+def test_verdict_constructed_cases(low, high, region, strict, expected):
+    assert verdict(low, high, region, strict) == expected
+
+
+def _ledger(tmp_path: Path) -> Ledger:
+    (tmp_path / "results").mkdir(exist_ok=True)
+    return Ledger(tmp_path / "claims.toml", "toy", "toy", "toy", None, (), (), ())
+
+
+def _summary(path: Path, rows: list[tuple[str, str, str, list[float]]], experiment: str = "toy_exp") -> None:
+    """A common.report summary CSV built from known per-seed values (its bootstrap, its columns)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(report.CSV_COLUMNS)
+        for task, method, quantity, vals in rows:
+            x = np.array(vals, float)
+            lo, hi = report.bootstrap_ci(x) if x.size else (math.nan, math.nan)
+            cells = [x.mean(), report.sample_std(x), lo, hi] if x.size else [math.nan] * 4
+            w.writerow([experiment, "local", task, method, quantity, x.size, " ".join(map(str, range(x.size)))]
+                       + ["" if not np.isfinite(v) else repr(float(v)) for v in cells] + [""])
+
+
+def _claim(**kw) -> Claim:
+    base = dict(id="t", section="s", thesis="t", experiment="toy_exp", tasks=("cartpole",), metric="best_return",
+                direction="better", a="A", b="B")
+    return Claim(**{**base, **kw})
+
+
+def test_evaluate_each_outcome_on_constructed_summaries(tmp_path):
+    lg = _ledger(tmp_path)
+    _summary(lg.results / "toy_exp.csv", [
+        ("cartpole", "A", "best_return", [1.0, 1.1, 1.2]), ("cartpole", "B", "best_return", [0.0, 0.1, 0.2]),
+        ("cartpole", "C", "best_return", [0.5, 1.5, 1.0]), ("cartpole", "D", "best_return", []),
+        ("cartpole", "A", "episodes_to_within", [10.0, 20.0, 30.0]), ("cartpole", "B", "episodes_to_within", [50.0, 60.0, 55.0]),
+        ("cartpole", "E", "best_return", [1.0, 2.0, 3.0, 4.0])])
+    ok = claims.evaluate(lg, _claim())
+    assert ok.verdict == "consistent" and ok.point == pytest.approx(1.0) and ok.seeds == (3, 3)
+    assert all(s.kind == "recovered" for _, _, s in ok.samples)
+    np.testing.assert_allclose(ok.samples[0][2].values, [1.0, 1.1, 1.2])  # the per-seed values behind the summary
+    assert claims.evaluate(lg, _claim(a="B", b="A")).verdict == "inconsistent"
+    undecided = claims.evaluate(lg, _claim(a="C", b="A"))
+    assert undecided.verdict == "undecided" and undecided.to_decide > 3
+    assert claims.evaluate(lg, _claim(a="D")).verdict == "not run"  # no finished seed
+    assert claims.evaluate(lg, _claim(a="X")).verdict == "not run"  # not in the file
+    fewer = claims.evaluate(lg, _claim(metric="episodes_to_within"))  # lower is better: A's 20 vs B's 55
+    assert fewer.verdict == "consistent" and fewer.region == (-INF, 0.0)
+    # 4 seeds cannot be recovered from a summary: Welch's t from mean, std and n
+    welch = claims.evaluate(lg, _claim(a="E", b="B"))
+    assert welch.samples[0][2].kind == "summary" and welch.interval.startswith("Welch")
+    assert welch.verdict == "consistent"
+    ratio = claims.evaluate(lg, _claim(metric="episodes_to_within", direction="ratio_at_least", bound=2.0))
+    assert ratio.quantity == "B / A" and ratio.point == pytest.approx(55.0 / 20.0)
+    assert claims.evaluate(lg, _claim(direction="at_least", bound=0.5, b="")).verdict == "consistent"
+    assert claims.evaluate(lg, _claim(direction="within", range=(1.5, 2.0), b="")).verdict == "inconsistent"
+    nw = claims.evaluate(lg, _claim(direction="not_worse", margin=0.1, a="C", b="A"))
+    assert nw.region[0] == pytest.approx(-0.1 * 1.1) and nw.region[1] == INF
+
+
+def test_evaluate_reads_the_per_seed_csv_first_and_reports_missing_metrics(tmp_path):
+    lg = _ledger(tmp_path)
+    _summary(lg.results / "table_3_2.csv", [("cartpole", "A", "best_return", [1.0, 1.1, 1.2]),
+                                            ("cartpole", "B", "best_return", [0.0, 0.1, 0.2])], "table_3_2")
+    final = claims.evaluate(lg, _claim(experiment="table_3_2", metric="final"))
+    assert final.verdict == "undecided" and "per-seed results not committed" in final.reason
+    assert "python -m common.sweep table_3_2 --budget local" in final.reason and final.no_data
+    with open(lg.results / "table_3_2_seeds.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, report.SEED_COLUMNS)
+        w.writeheader()
+        for m, vals in (("A", [1.0, 1.2, 1.4, 1.1, 1.3]), ("B", [0.5, 0.7, 0.6, 0.4, 0.8])):
+            for seed, v in enumerate(vals):
+                w.writerow({"experiment": "table_3_2", "budget": "local", "task": "cartpole", "method": m,
+                            "seed": seed, "final": v, "best_return": v})
+    final = claims.evaluate(lg, _claim(experiment="table_3_2", metric="final"))
+    assert final.verdict == "consistent" and final.seeds == (5, 5)
+    assert final.samples[0][2].kind == "seeds" and final.interval == "BCa over seeds"
+
+
+def test_recover_seeds_from_report_summaries():
+    for vals in ([-0.49, -0.47, -0.44], [3.0, 3.0, 7.0], [5.0, 1.0], [2.0]):
+        x = np.array(vals)
+        lo, hi = report.bootstrap_ci(x)
+        got = claims.recover_seeds(x.size, float(x.mean()), report.sample_std(x) if x.size > 1 else 0.0, lo, hi)
+        np.testing.assert_allclose(sorted(got), sorted(vals), rtol=1e-12)
+    x = np.array([1.0, 2.0, 3.0, 10.0])  # 4 seeds: the percentile bounds are no longer the extremes
+    assert claims.recover_seeds(4, x.mean(), x.std(ddof=1), *report.bootstrap_ci(x)) is None
+    assert claims.recover_seeds(3, 2.0, 5.0, 1.0, 3.0) is None  # the std does not match: not a 3-seed summary
+
+
+def test_p_improvement_claim_and_censored_seed_lists(tmp_path):
+    lg = _ledger(tmp_path)
+    rows = [(t, m, "best_return", list(v)) for t in ("t1", "t2", "t3")
+            for m, v in (("A", [1.0, 1.1, 1.2]), ("B", [0.0, 0.1, 0.2]))]
+    _summary(lg.results / "toy_exp.csv", rows)
+    p = claims.evaluate(lg, _claim(direction="p_improvement", tasks=("t1", "t2", "t3")))
+    assert p.point == 1.0 and p.low == 1.0 and p.verdict == "consistent"
+    (lg.results / "eff.csv").write_text("task,method,frac,episodes_base_per_seed,episodes_method_per_seed\n"
+                                        "r,fast,0.9,80;70;50,15;20;15\nr,slow,0.9,80;70;50,-;-;-\n")
+    src = Source("seed_lists", "eff.csv", (("frac", "0.9"),), column="episodes_method_per_seed", base="base",
+                 base_column="episodes_base_per_seed")
+    eff = dict(tasks=("r",), metric="episodes_to_threshold", source=src, command="x", b="base")
+    fast = claims.evaluate(lg, _claim(a="fast", direction="ratio_at_least", bound=2.0, **eff))
+    assert fast.point == pytest.approx((200 / 3) / (50 / 3)) and fast.verdict == "consistent"
+    with pytest.raises(claims.ClaimsError, match="censored_at"):
+        claims.evaluate(lg, _claim(a="slow", direction="ratio_at_least", bound=2.0, **eff))
+    # never reached within 60 episodes: counted at 60, a lower bound of its true episodes. The factor
+    # 66.7 / 60 is then an upper bound: "below 2" (inconsistent) is safe; had the runs stopped at 20
+    # episodes, "slow is faster" (consistent) would not be.
+    slow = claims.evaluate(lg, _claim(a="slow", direction="ratio_at_least", bound=2.0, censored_at=(("slow", 60.0),),
+                                      **eff))
+    assert slow.verdict == "inconsistent" and "cannot overturn" in slow.reason
+    better = claims.evaluate(lg, _claim(a="slow", direction="better", censored_at=(("slow", 20.0),), **eff))
+    assert better.verdict == "undecided" and "not safe" in better.reason
+
+
+def test_summary_text_and_exact_sources(tmp_path):
+    lg = _ledger(tmp_path)
+    (lg.results / "async.csv").write_text("workers,seeds,last\n1,3,-68.55 +- 3.30 [-72.36 -66.49]\n"
+                                          "2,3,-57.23 +- 2.76 [-59.11 -54.06]\n")
+    src = Source("summary_text", "async.csv", method_column="workers", column="last", count_column="seeds",
+                 methods=(("w1", "1"), ("w2", "2")))
+    r = claims.evaluate(lg, _claim(a="w2", b="w1", metric="mean_return", source=src, command="x"))
+    vals = r.samples[1][2].values
+    assert r.samples[1][2].kind == "recovered" and vals[0] == -72.36 and vals[1] == pytest.approx(-66.80)
+    assert r.verdict == "consistent"
+    (lg.results / "bounds.csv").write_text("family,statement,instances,max_ratio\nf1,thm,10,0.5\nf2,thm,5,0.9\n"
+                                           "f1,typo,10,0.2\nf2,typo,5,6.0\n")
+    ex = Source("exact", "bounds.csv", task_column="family", method_column="statement", column="max_ratio",
+                count_column="instances")
+    kw = dict(tasks=("f1", "f2"), metric="bound_ratio", direction="at_most", bound=1.0, b="", source=ex, command="x")
+    assert claims.evaluate(lg, _claim(a="thm", **kw)).verdict == "consistent"
+    typo = claims.evaluate(lg, _claim(a="typo", **kw))
+    assert typo.verdict == "inconsistent" and typo.point == 6.0 and claims._seeds(typo) == "exact (15 instances)"
+
+
+def test_malformed_ledgers_fail_with_the_key(tmp_path):
+    bad = tmp_path / "claims.toml"
+    bad.write_text('paper = "x"\n[[claim]]\nid = "1"\nsection = ""\nthesis = ""\nexperiment = "e"\ntasks = ["t"]\n'
+                   'metric = "best"\ndirection = "better"\na = "A"\nb = "B"\n')
+    with pytest.raises(claims.ClaimsError, match="metric 'best'"):
+        claims.load_ledger(bad)
+    bad.write_text('paper = "x"\n[[claim]]\nid = "1"\nsurprise = 1\n')
+    with pytest.raises(claims.ClaimsError, match="unknown key"):
+        claims.load_ledger(bad)
+    with pytest.raises(claims.ClaimsError, match="no generated block"):
+        claims.replace_block("no markers here", "x", tmp_path / "CLAIMS.md")
+
+
+# ----------------------------------------------------------------------------- the committed ledgers
+
+
+@pytest.fixture(scope="module")
+def ledgers():
+    return [claims.load_ledger(p) for p in claims.ledger_paths()]
+
+
+def test_every_claim_names_an_existing_experiment_task_method_and_metric(ledgers):
+    experiments = sweep.discover_experiments()
+    assert {lg.paper for lg in ledgers} == {"common", "naf_icml16", "qprop_ipg", "tdm_iclr18"}
+    for lg in ledgers:
+        for c in lg.claims:
+            where = f"{lg.paper} claim {c.id}"
+            assert c.metric in claims.METRICS, where
+            methods = [c.a] + ([c.b] if c.direction in claims.TWO_METHODS else [])
+            if c.source is not None and c.source.kind == "exact":
+                rows = list(csv.DictReader(open(lg.results / c.source.file)))
+                for m in methods:
+                    assert {r[c.source.task_column] for r in rows if r[c.source.method_column] == m} >= set(c.tasks), where
+                continue
+            assert c.experiment in experiments, where
+            e = experiments[c.experiment]
+            assert e.paper == lg.paper, where
+            grid = e.grids[c.budget]
+            for t in c.tasks:
+                assert t in grid.tasks, where
+                for m in methods:
+                    assert m in grid.methods and (t, m) not in grid.exclude, where
+            if c.source is None:
+                assert c.metric in (*e.metric.quantities, "final", "auc"), where
+                assert e.metric.column in claims.COLUMN_HIGHER, where
+            else:
+                assert (lg.results / c.source.file).exists(), where
+
+
+def test_censored_at_is_the_runs_length(ledgers):
+    """A censored seed stands at its run's length in episodes: the experiment grid's loop.total_steps / horizon."""
+    from common import tasks
+    from papers.naf_icml16.experiments import base_task
+
+    experiments = sweep.discover_experiments()
+    checked = 0
+    for lg in ledgers:
+        for c in lg.claims:
+            for method, episodes in c.censored_at:
+                cells = [x for x in experiments[c.experiment].cells(c.budget) if x.method == method and x.task in c.tasks]
+                horizon = tasks.spec(base_task(cells[0].task)[0]).horizon
+                assert {x.overrides_dict["loop.total_steps"] / horizon for x in cells} == {episodes}, (c.id, method)
+                checked += 1
+    assert checked >= 10
+
+
+def test_checks_name_existing_tests(ledgers):
+    root = claims.ROOT
+    n = 0
+    for lg in ledgers:
+        for k in lg.checks:
+            for t in k.tests:
+                path, name = t.split("::")
+                assert re.search(rf"^def {re.escape(name)}\(", (root / path).read_text(), re.M), t
+                n += 1
+    assert n >= 10
+
+
+def test_regenerating_reproduces_the_committed_tables_byte_for_byte():
+    """``python -m common.claims`` from the committed claims.toml and results/*.csv gives the committed
+    CLAIMS.md and README.md: a hand edit inside a generated block fails here (and ``--check``)."""
+    texts, done = claims.build()
+    assert {p.name for p in texts} == {"CLAIMS.md", "README.md"} and len(texts) == 4
+    for path, text in texts.items():
+        assert path.read_text(encoding="utf-8") == text, f"{path} is out of date: run python -m common.claims"
+    verdicts = {(lg.paper, r.claim.id): r.verdict for lg, rs in done for r in rs}
+    assert set(verdicts.values()) <= set(claims.VERDICTS)
+    # the existing results re-reported: Table 3.2, Table 4.2 (HalfCheetah), Fig. 5.2 (reacher, pusher)
+    assert verdicts[("naf_icml16", "3b")] == "consistent" and verdicts[("naf_icml16", "3d")] == "inconsistent"
+    assert verdicts[("qprop_ipg", "6")] == "consistent" and verdicts[("qprop_ipg", "3e")] == "inconsistent"
+    assert verdicts[("tdm_iclr18", "4a")] == "consistent" and verdicts[("tdm_iclr18", "5c")] == "not run"
+    readme = claims.ROOT / "README.md"
+    text = readme.read_text(encoding="utf-8")
+    edited = text.replace("| **consistent** |", "| **inconsistent** |", 1)
+    assert edited != text and claims.replace_block(edited, claims.readme_block(done), readme) == text
+    assert text.index(claims.BEGIN) > text.index("## Results") and claims.HOW_TO_READ in text
+
+
+# ----------------------------------------------------------------------------- per-run metrics and seeds
+
+
+def test_per_run_metrics_by_hand():
+    steps = np.array([100.0, 200.0, 300.0, 400.0, 500.0, 1000.0])
+    values = np.array([0.0, 1.0, np.nan, 3.0, 4.0, 6.0])
+    assert report.final_performance(steps, values) == 6.0  # last 10% of 1,000 steps: >= 900
+    assert report.final_performance(steps, values, fraction=0.6) == pytest.approx((3.0 + 4.0 + 6.0) / 3)
+    # trapezoids over 100-200 (0.5), 200-400 (4), 400-500 (3.5), 500-1000 (25) = 33 over 900 steps
+    assert report.normalized_auc(steps, values) == pytest.approx(33.0 * 100 / 900)
+    assert report.normalized_auc([5.0], [2.0]) == 2.0
+    assert report.steps_to_threshold(steps, values, 2.5) == 400.0
+    assert report.steps_to_threshold(steps, -values, -0.5, higher_is_better=False) == 200.0
+    assert math.isnan(report.steps_to_threshold(steps, values, 7.0))
+
+
+def test_report_writes_per_seed_metrics_and_curves(tmp_path):
+    exp = table32_experiment()
+    root = tmp_path / "runs"
+    write_run(root, exp, "cartpole", "DDPG", 0, rows_from([-2.0, -1.0, -0.52, -0.5]))
+    write_run(root, exp, "cartpole", "DDPG", 1, rows_from([-2.0, -0.7, -0.72, -0.9]))
+    write_run(root, exp, "cartpole", "DDPG", 2, rows_from([-3.0, -1.0, -0.8, -0.6]))
+    files = report.write_report(exp, root, tmp_path / "out")
+    rows = list(csv.DictReader(open(files.seeds_csv)))
+    assert tuple(rows[0]) == report.SEED_COLUMNS and len(rows) == 3
+    assert [float(r["best_return"]) for r in rows] == [-0.5, -0.7, -0.6]
+    assert [float(r["final"]) for r in rows] == [-0.5, -0.9, -0.6]  # 4 evaluations: the last 10% is the last one
+    assert float(rows[0]["episodes_to_within"]) == 30.0 and rows[0]["evaluations"] == "4"
+    curves = list(csv.DictReader(open(files.curves_csv)))
+    assert len(curves) == 12 and curves[0] == {"task": "cartpole", "method": "DDPG", "seed": "0", "env_steps": "100.0",
+                                               "episodes": "10.0", "value": "-2.0"}
+    md = files.markdown.read_text()
+    assert "**Warning: built from fewer than 5 seeds** (n = 3" in md and "Per-run metrics" in md
+    # the summary's mean is the per-seed CSV's mean (one source of numbers)
+    s = report.summarize(exp, report.load_runs(exp, root))
+    assert s.quantities[0].value == pytest.approx(np.mean([float(r["best_return"]) for r in rows]))
+
+
+def test_max_average_return_per_seed_is_the_value_at_the_mean_curves_peak(tmp_path):
+    from common.sweep import Experiment, Grid, Metric
+
+    exp = Experiment(name="t42", paper="qprop_ipg", run_fn="x.y:z", grids={"local": Grid(("ant",), ("IPG",), (0, 1))},
+                     metric=Metric("max_average_return"))
+    write_run(tmp_path, exp, "ant", "IPG", 0, rows_from([1.0, 4.0, 2.0]))
+    write_run(tmp_path, exp, "ant", "IPG", 1, rows_from([3.0, 2.0, 5.0]))
+    s = report.summarize(exp, report.load_runs(exp, tmp_path))
+    assert [r["max_average_return"] for r in s.per_seed] == [2.0, 5.0]  # the mean curve peaks at its 3rd evaluation
+    assert np.mean([r["max_average_return"] for r in s.per_seed]) == s.quantities[0].value
+
+
+def test_local_budgets_run_five_seeds():
+    """Issue 15: every learning experiment's local grid runs at least 5 seeds (the 3.3.1 sweep is a search)."""
+    for name, e in sweep.discover_experiments().items():
+        if name == "sweep_3_3_1":
+            continue
+        assert len(e.grids["local"].seeds) >= stats.MIN_SEEDS, name
