@@ -36,3 +36,20 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+
+## image-install: the Docker image's install (Dockerfile): the runtime pins of requirements/base.txt and the
+## package, as $(STAMP) installs them, without the test and lint pins of requirements/test.txt (on the public
+## index its torch pin is the CUDA build, gigabytes the training never imports)
+.PHONY: image-install docker-check
+image-install: $(VENV)/.installed-base
+$(VENV)/.installed-base: requirements/base.txt pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip==26.3
+	$(BIN)/pip install --quiet -r requirements/base.txt
+	$(BIN)/pip install --quiet --no-deps -e .
+	touch $@
+
+## docker-check: build the image (docker, else podman; on a base made from Debian's packages when the official
+## image cannot be pulled), run train.py --help, a smoke TDM run into runs-docker/ and an EGL render in it (issue 21)
+docker-check:
+	docker/check.sh
