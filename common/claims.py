@@ -92,6 +92,7 @@ METRICS: Mapping[str, MetricInfo] = {
     "final": MetricInfo("final performance (mean of the last 10% of evaluations)", None),
     "auc": MetricInfo("area under the evaluation curve / its length", None),
     "episodes_to_threshold": MetricInfo("episodes to a fraction of the baseline's improvement", False, report=False),
+    "steps_to_threshold": MetricInfo("env steps to the claim's threshold", False),
     "mean_return": MetricInfo("mean test return over part of the run", True, report=False),
     "bound_ratio": MetricInfo("gap / bound, worst instance", False, report=False),
 }
@@ -164,6 +165,8 @@ class Claim:
     command: str = ""
     source: Source | None = None
     censored_at: tuple[tuple[str, float], ...] = ()
+    threshold: float | None = None
+    """For ``steps_to_threshold``: the value of the experiment's metric column to reach."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +282,8 @@ def _validate(ledger: Ledger) -> None:
             raise ClaimsError(f"{where}: metric {c.metric!r} is read from a source table; give source")
         if c.source is not None and not c.command:
             raise ClaimsError(f"{where}: a claim with a source table gives the command that writes it")
+        if (c.metric == "steps_to_threshold") != (c.threshold is not None):
+            raise ClaimsError(f"{where}: threshold goes with metric 'steps_to_threshold' (and only with it)")
 
 
 def ledger_paths(root: Path = ROOT) -> list[Path]:
@@ -298,8 +303,8 @@ class Sample:
     std: float = math.nan
     n: int = 0
     kind: str = ""
-    """``seeds`` (per-seed CSV), ``recovered`` (from a summary of <= 3 seeds), ``summary`` (mean, std, n
-    only), ``lists`` (a seed_lists table), ``exact`` (not random)."""
+    """``seeds`` (per-seed CSV), ``curves`` (per-seed curves CSV), ``recovered`` (from a summary of <= 3
+    seeds), ``summary`` (mean, std, n only), ``lists`` (a seed_lists table), ``exact`` (not random)."""
     file: str = ""
     censored: int = 0
     """Seeds whose value is a bound: they never reached the threshold and stand at ``censored_at``."""
@@ -358,9 +363,45 @@ def _results_dir(ledger: Ledger) -> Path:
     return ledger.results
 
 
+def _rel(p: Path) -> str:
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
+def _threshold_sample(ledger: Ledger, claim: Claim, task: str, method: str) -> Sample:
+    """Env steps of each seed's first evaluation at the claim's threshold, from ``<experiment>_curves.csv``.
+
+    A seed that never reaches it is counted at its last evaluation's env steps (a lower bound:
+    censored, see :func:`_censoring`).
+    """
+    from common.report import steps_to_threshold
+
+    path = ledger.results / f"{claim.experiment}_curves.csv"
+    if not path.exists():
+        summary = ledger.results / f"{claim.experiment}.csv"
+        if summary.exists():
+            return Sample(missing=f"per-seed curves not committed ({_rel(path)}); rerun {command(ledger, claim)}")
+        return Sample(missing=f"no committed results ({_rel(summary)})", not_run=True, file=_rel(summary))
+    rows = [r for r in _read_csv(path) if (r["budget"], r["task"], r["method"]) == (claim.budget, task, method)]
+    if not rows:
+        return Sample(missing=f"{task}/{method} at budget {claim.budget} is not in {_rel(path)}", not_run=True,
+                      file=_rel(path))
+    higher = metric_column_higher(claim.experiment)
+    vals, censored = [], 0
+    for seed in sorted({int(r["seed"]) for r in rows}):
+        mine = [r for r in rows if int(r["seed"]) == seed]
+        x, y = np.array([_f(r["env_steps"]) for r in mine]), np.array([_f(r["value"]) for r in mine])
+        hit = steps_to_threshold(x, y, claim.threshold, higher)
+        if math.isnan(hit):
+            hit, censored = float(np.nanmax(x)), censored + 1
+        vals.append(hit)
+    return Sample(tuple(vals), float(np.mean(vals)), _std(vals), len(vals), "curves", _rel(path), censored)
+
+
 def _report_sample(ledger: Ledger, claim: Claim, task: str, method: str) -> Sample:
     res = _results_dir(ledger)
-    rel = lambda p: str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)  # noqa: E731
+    rel = _rel
+    if claim.metric == "steps_to_threshold":
+        return _threshold_sample(ledger, claim, task, method)
     seeds_csv = res / f"{claim.experiment}_seeds.csv"
     if seeds_csv.exists():
         rows = [r for r in _read_csv(seeds_csv)
@@ -506,15 +547,18 @@ def _experiments() -> Mapping[str, Any]:
     return discover_experiments()
 
 
+def metric_column_higher(experiment: str) -> bool:
+    """Whether a larger value of the experiment's metric column (test reward, distance) is better."""
+    column = _experiments()[experiment].metric.column
+    if column not in COLUMN_HIGHER:
+        raise ClaimsError(f"experiment {experiment}: metric column {column!r} has no known orientation")
+    return COLUMN_HIGHER[column]
+
+
 def metric_higher(claim: Claim) -> bool:
     """Whether a larger value of the claim's metric is better."""
     info = METRICS[claim.metric]
-    if info.higher_is_better is not None:
-        return info.higher_is_better
-    column = _experiments()[claim.experiment].metric.column
-    if column not in COLUMN_HIGHER:
-        raise ClaimsError(f"claim {claim.id}: metric column {column!r} has no known orientation")
-    return COLUMN_HIGHER[column]
+    return info.higher_is_better if info.higher_is_better is not None else metric_column_higher(claim.experiment)
 
 
 # ----------------------------------------------------------------------------- evaluating a claim
@@ -756,7 +800,7 @@ def chapter_block(ledger: Ledger, results: Sequence[Result]) -> str:
     return "\n".join(lines)
 
 
-KIND_TEXT = {"seeds": "per-seed CSV", "recovered": "recovered from the summary (<= 3 seeds)",
+KIND_TEXT = {"seeds": "per-seed CSV", "curves": "per-seed curves", "recovered": "recovered from the summary (<= 3 seeds)",
              "summary": "mean ± std only", "lists": "per-seed lists", "exact": "exact"}
 
 

@@ -683,7 +683,7 @@ other metric kinds stay empty): ``best_return`` / ``episodes_to_within`` (Table 
 ``max_average_return`` (Table 4.2: the seed's value at the evaluation where the seed-mean curve
 peaks, so the seeds' mean is the table's number), ``final_distance`` (Fig. 5.2)."""
 
-CURVE_COLUMNS = ("task", "method", "seed", "env_steps", "episodes", "value")
+CURVE_COLUMNS = ("budget", "task", "method", "seed", "env_steps", "episodes", "value")
 
 
 def _cell(v: Any) -> str:
@@ -713,7 +713,7 @@ def to_curves_csv(s: Summary) -> str:
     for (task, method, seed), c in s.evals.items():
         for x, e, y in zip(c["env_steps"], c["episodes"], c[col], strict=True):
             if np.isfinite(y):
-                w.writerow([task, method, seed, _cell(float(x)), _cell(float(e)), _cell(float(y))])
+                w.writerow([s.budget or "", task, method, seed, _cell(float(x)), _cell(float(e)), _cell(float(y))])
     return buf.getvalue()
 
 

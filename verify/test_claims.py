@@ -111,6 +111,26 @@ def test_evaluate_reads_the_per_seed_csv_first_and_reports_missing_metrics(tmp_p
     assert final.samples[0][2].kind == "seeds" and final.interval == "BCa over seeds"
 
 
+def test_steps_to_threshold_from_the_committed_curves(tmp_path):
+    lg = _ledger(tmp_path)
+    kw = dict(experiment="table_3_2", metric="steps_to_threshold", threshold=0.5)
+    _summary(lg.results / "table_3_2.csv", [("cartpole", "A", "best_return", [1.0])], "table_3_2")
+    assert claims.evaluate(lg, _claim(**kw)).no_data  # a summary but no curves: rerun
+    curves = {("A", 0): [0.6, 0.7], ("A", 1): [0.2, 0.6], ("A", 2): [0.5, 0.9],
+              ("B", 0): [0.1, 0.2, 0.3, 0.6], ("B", 1): [0.1, 0.1, 0.2, 0.3, 0.4], ("B", 2): [0.0, 0.2, 0.5]}
+    lines = [",".join(report.CURVE_COLUMNS)]
+    for (m, seed), ys in curves.items():
+        lines += [f"local,cartpole,{m},{seed},{100.0 * (i + 1)},{i + 1},{y}" for i, y in enumerate(ys)]
+    (lg.results / "table_3_2_curves.csv").write_text("\n".join(lines) + "\n")
+    r = claims.evaluate(lg, _claim(**kw))
+    a, b = r.samples[0][2], r.samples[1][2]
+    assert a.values == (100.0, 200.0, 100.0) and b.values == (400.0, 500.0, 300.0) and b.censored == 1
+    # B's censored seed (never reached 0.5; counted at its last evaluation, 500) can only make B look faster
+    assert r.verdict == "consistent" and "cannot overturn" in r.reason
+    with pytest.raises(claims.ClaimsError, match="threshold"):
+        claims._validate(Ledger(Path("x"), "x", "", "", None, (_claim(metric="steps_to_threshold"),), (), ()))
+
+
 def test_recover_seeds_from_report_summaries():
     for vals in ([-0.49, -0.47, -0.44], [3.0, 3.0, 7.0], [5.0, 1.0], [2.0]):
         x = np.array(vals)
@@ -211,7 +231,7 @@ def test_every_claim_names_an_existing_experiment_task_method_and_metric(ledgers
                 for m in methods:
                     assert m in grid.methods and (t, m) not in grid.exclude, where
             if c.source is None:
-                assert c.metric in (*e.metric.quantities, "final", "auc"), where
+                assert c.metric in (*e.metric.quantities, "final", "auc", "steps_to_threshold"), where
                 assert e.metric.column in claims.COLUMN_HIGHER, where
             else:
                 assert (lg.results / c.source.file).exists(), where
@@ -295,8 +315,8 @@ def test_report_writes_per_seed_metrics_and_curves(tmp_path):
     assert [float(r["final"]) for r in rows] == [-0.5, -0.9, -0.6]  # 4 evaluations: the last 10% is the last one
     assert float(rows[0]["episodes_to_within"]) == 30.0 and rows[0]["evaluations"] == "4"
     curves = list(csv.DictReader(open(files.curves_csv)))
-    assert len(curves) == 12 and curves[0] == {"task": "cartpole", "method": "DDPG", "seed": "0", "env_steps": "100.0",
-                                               "episodes": "10.0", "value": "-2.0"}
+    assert len(curves) == 12 and curves[0] == {"budget": "local", "task": "cartpole", "method": "DDPG", "seed": "0",
+                                               "env_steps": "100.0", "episodes": "10.0", "value": "-2.0"}
     md = files.markdown.read_text()
     assert "**Warning: built from fewer than 5 seeds** (n = 3" in md and "Per-run metrics" in md
     # the summary's mean is the per-seed CSV's mean (one source of numbers)
