@@ -303,15 +303,17 @@ def holds(run_dir: str | os.PathLike) -> bool:
 
 @contextlib.contextmanager
 def hold(run_dir: str | os.PathLike):
-    """Hold ``run_dir``'s lock for the block. A block that fails with anything but a :class:`RunError`
-    (a refusal that leaves the folder as it is) or a divergence (the loop records it) marks a run still
-    ``running`` as ``failed`` with the reason, so that a full disk or a crash never leaves "running"."""
+    """Hold ``run_dir``'s lock for the block. A block that fails with an error (an ``Exception``) other
+    than a :class:`RunError` (a refusal that leaves the folder as it is) marks a run still ``running``
+    as ``failed`` with the reason, so that a full disk or a crash never leaves "running"; a divergence
+    has already recorded itself. An interrupt (``KeyboardInterrupt``, ``SystemExit``) leaves
+    ``running``: the run is resumable, as after a kill."""
     acquire(run_dir)
     try:
         yield Path(run_dir)
-    except (RunError, KeyboardInterrupt):
+    except RunError:
         raise
-    except BaseException as e:
+    except Exception as e:
         _mark_failed(Path(run_dir), e)
         raise
     finally:

@@ -294,7 +294,7 @@ def test_imagination_stops_after_switch_off_episode(mb_run):
     assert m["real_updates"][3] - m["real_updates"][2] == I_UPD * 100
 
 
-class _Killed(Exception):
+class _Killed(BaseException):  # like a kill: not an error the run records as "failed" (common.runs.hold)
     pass
 
 
