@@ -107,12 +107,16 @@ def naf_stats(m: dict) -> dict:
 
 
 # A uniform-random cartpole agent scores -2.15 (common/tasks/README_ch3.md); NAF's best in Table 3.2
-# is -0.604. The first evaluation is before any update.
-NAF_GAIN = 0.3
+# is -0.604. The first evaluation is before any update. Measured (learning_margins.csv, 5 seeds x
+# {native, SSE4_2}): after 8,000 steps the best of the last three beats the first by 0.81-1.10 and
+# is -1.01 to -1.33. At 4,000 steps (the old test's length, rows naf_4000_steps) the gain was
+# 0.07-1.0: too short for NAF on cartpole (the old test passed on seed 0 of one CPU by luck).
+NAF_GAIN = 0.4
+NAF_FLOOR = -1.6
 
 
 def naf_holds(s: dict) -> bool:
-    return s["best_last3"] > s["first"] + NAF_GAIN
+    return s["best_last3"] > s["first"] + NAF_GAIN and s["best_last3"] > NAF_FLOOR
 
 
 # ----------------------------------------------------------------------------- TRPO / Q-Prop, InvertedPendulum-v5
@@ -153,7 +157,7 @@ CASES = {
     "ddpg": Case("ddpg", ddpg_run, ddpg_stats, ddpg_holds,
                  f"DDPG cleanrl, {DDPG_TASK}, 6,000 steps: best of the last 3 evals > {DDPG_FLOOR}"),
     "naf": Case("naf", naf_run, naf_stats, naf_holds,
-                f"NAF, {NAF_TASK}, 8,000 steps: best of the last 3 evals > first + {NAF_GAIN}"),
+                f"NAF, {NAF_TASK}, 8,000 steps: best of the last 3 evals > first + {NAF_GAIN} and > {NAF_FLOOR}"),
     **{m: Case(m, qprop_run_fn(m), qprop_stats, qprop_holds_fn(m),
                f"{m}, {DDPG_TASK}, 20 iterations of 1,000: mean train return of the last 2 > {QPROP_FLOORS[m]} "
                f"(mean over seeds {QPROP_SEEDS[m]})")

@@ -29,7 +29,7 @@ def naf_run(tmp_path_factory):
 
 @pytest.mark.portable
 def test_naf_gets_better(naf_run):
-    """15,000 updates (3,000 env steps at I = 5): the best of the last three evaluations beats the untrained
+    """35,000 updates (7,000 env steps at I = 5): the best of the last three evaluations beats the untrained
     first one by a margin every one of 5 seeds cleared under this CPU's code and under SSE4.2 code
     (verify/results/learning_margins.csv); one final evaluation of one seed is not robust (issue 20)."""
     m = runs.read_metrics(naf_run / "metrics.csv")
