@@ -41,7 +41,10 @@ def ok_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     for i in range(1, 4):
         log.append({"env_steps": i * steps // 3, "episodes": i, "wall_time": 0.01 * i, "train_return": None,
                     "eval_return": -1.0 / i - cell.seed, "eval_return_std": 0.0})
-    runs.save_checkpoint(run_dir / "checkpoints", steps, {"x": [1.0]}, {"step": steps})
+    # A resumed run keeps the checkpoint it has, as the loops do: a pool that broke may have killed
+    # this cell between its checkpoint and its status, and the rerun must not try to overwrite it.
+    if not (resume and runs.list_checkpoints(run_dir / "checkpoints")):
+        runs.save_checkpoint(run_dir / "checkpoints", steps, {"x": [1.0]}, {"step": steps})
     runs.finish_meta(run_dir)
     runs.write_status(run_dir, "done", "finished")
 
