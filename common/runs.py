@@ -48,6 +48,8 @@ from typing import Any
 
 import numpy as np
 
+from common.config import ConfigError
+
 STATES = ("running", "done", "failed", "diverged")
 PACKAGES = ("jax", "jaxlib", "optax", "numpy", "scipy", "mujoco", "dm-control", "gymnasium", "tyro")
 
@@ -152,8 +154,6 @@ def _now() -> str:
 def run_dir(root: str | os.PathLike, paper: str, experiment: str, task: str, method: str, seed: int) -> Path:
     """``<root>/<paper>/<experiment>/<task>/<method>/seed<k>``; ``seed`` must be a whole number >= 0."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        from common.config import ConfigError  # common.config imports nothing of ours; kept local for clarity
-
         raise ConfigError(f"seed {seed!r}: a seed must be a whole number >= 0")
     return Path(root) / paper / experiment / task / method / f"seed{int(seed)}"
 
