@@ -6,7 +6,8 @@ Critic loss (thesis Eq. 2.28-2.29 with a deterministic policy, Sec. 2.3.2):
     L(w)    = mean_t (Q_w(s_t, a_t) - y_t)^2  [+ critic_weight_decay/2 * ||W||^2]
     L(theta)= -mean_t Q_w(s_t, mu_theta(s_t))            (Eq. 2.30, deterministic policy)
 
-followed by Polyak updates of both target networks. Only a real terminal state stops the
+followed by Polyak updates of both target networks (named options: ``target_every``, the target update
+only after every k-th update, a hard copy with tau = 1; ``actor_first``, the actor's step first). Only a real terminal state stops the
 bootstrap: a time-limit truncation still bootstraps from s_{t+1}.
 
 Optional batch normalization (``batch_norm``, off by default), placed as in the DDPG paper's
@@ -53,6 +54,11 @@ class DDPGConfig:
     critic_weight_decay: float = hp(1e-2, lo=0.0)  # supp. 7: L2 weight decay 1e-2 on Q (weights, not biases)
     gamma: float = hp(0.99, lo=0.0, hi=1.0)  # supp. 7: discount 0.99
     tau: float = hp(1e-3, lo=0.0, hi=1.0, lo_open=True)  # supp. 7: soft target updates tau = 0.001
+    # The target update (Polyak with tau) runs after every k-th update: 1 every update (supp. 7); 0 once per env step
+    # (k = updates_per_step; chapter 5's reading of B.1.3, papers/tdm_iclr18/README.md); tau 1 with k = 25,000 is
+    # rlkit's TDM hard copy every 1,000 env steps at I = 25 (named option).
+    target_every: int = hp(1, lo=0)
+    actor_first: bool = hp(False)  # True: the actor steps against the critic before the critic's step (rlkit's order)
     batch_size: int = hp(64, lo=1)  # supp. 7: minibatch 64
     updates_per_step: int = hp(1, lo=1)  # I: gradient steps per env step (supp. 7: one)
     policy_delay: int = hp(1, lo=1)  # actor + target update every k critic steps (1 = DDPG paper)
@@ -256,7 +262,8 @@ class DDPG:
 
         def actor_step(_):
             (aloss, actor_stats), ag = jax.value_and_grad(self.actor_loss, has_aux=True)(
-                state.actor, critic, batch, state.actor_stats, critic_stats)
+                state.actor, state.critic if c.actor_first else critic, batch, state.actor_stats,
+                state.critic_stats if c.actor_first else critic_stats)
             aupd, aopt_state = aopt.update(ag, state.actor_opt, state.actor)
             actor = optax.apply_updates(state.actor, aupd)
             return (actor, aopt_state, actor_stats, soft_update(state.actor_target, actor, c.tau),
@@ -273,6 +280,12 @@ class DDPG:
         else:
             actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = jax.lax.cond(
                 state.step % c.policy_delay == 0, actor_step, skip, None)
+        every = c.target_every or c.updates_per_step
+        if every > 1:  # keep the old targets except after update number j * every
+            at, ct, ats, cts = jax.lax.cond(
+                (state.step + 1) % every == 0, lambda _: (at, ct, ats, cts),
+                lambda _: (state.actor_target, state.critic_target, state.actor_target_stats,
+                           state.critic_target_stats), None)
         new = DDPGState(actor, critic, at, ct, actor_stats, critic_stats, ats, cts, aopt_state, copt_state,
                         state.noise, state.step + 1)
         return new, {"critic_loss": closs, "actor_loss": aloss, "q_mean": jnp.mean(q)}

@@ -183,6 +183,53 @@ def test_scan_of_updates_equals_python_loop(policy_delay):
     assert int(st_scan.step) == 5
 
 
+def test_target_every_hard_copy_and_polyak_per_k_updates():
+    """target_every = k: the targets stay put for k - 1 updates and move (tau 1: become the online nets) after the
+    k-th; tau < 1 with k > 1 is one Polyak step per k updates."""
+    small = {"actor_hidden": (8,), "critic_hidden": (8,), "batch_size": 8}
+    batches = [_batch(8, 4, 2, key=20 + i) for i in range(6)]
+    hard = DDPG(ddpg_config("ch5", **small, tau=1.0, target_every=3), 4, 2)
+    st0 = hard.init(jax.random.PRNGKey(1))
+    st, upd = st0, jax.jit(hard.update)
+    for i, b in enumerate(batches):
+        st, _ = upd(st, b)
+        same_as_online = all(np.array_equal(np.asarray(t), np.asarray(o)) for t, o in zip(
+            leaves((st.actor_target, st.critic_target)), leaves((st.actor, st.critic)), strict=True))
+        same_as_init = all(np.array_equal(np.asarray(t), np.asarray(o)) for t, o in zip(
+            leaves((st.actor_target, st.critic_target)), leaves((st0.actor_target, st0.critic_target)), strict=True))
+        assert same_as_online == (i in (2, 5)), i  # copied after the 3rd and 6th update
+        assert same_as_init == (i < 2), i
+    # Polyak once per env step of 2 updates: after 2 updates target = tau * online_2 + (1 - tau) * target_0
+    soft = DDPG(ddpg_config("ch5", **small, tau=0.1, target_every=0, updates_per_step=2), 4, 2)  # 0: per env step
+    st0 = soft.init(jax.random.PRNGKey(1))
+    st1, _ = soft.update(st0, batches[0])
+    st2, _ = soft.update(st1, batches[1])
+    for t0, t1 in zip(leaves(st0.critic_target), leaves(st1.critic_target), strict=True):
+        np.testing.assert_array_equal(np.asarray(t0), np.asarray(t1))
+    for t, o, t0 in zip(leaves(st2.critic_target), leaves(st2.critic), leaves(st0.critic_target), strict=True):
+        np.testing.assert_allclose(np.asarray(t), 0.1 * np.asarray(o) + 0.9 * np.asarray(t0), rtol=1e-6, atol=1e-7)
+
+
+def test_actor_first_steps_against_the_old_critic():
+    """actor_first: the actor's gradient is that of -Q under the critic before this update's critic step."""
+    cfg = {"actor_hidden": (8,), "critic_hidden": (8,), "batch_size": 8}
+    b = _batch(8, 4, 2, key=5)
+    first, after = (DDPG(ddpg_config("ch5", **cfg, actor_first=f), 4, 2) for f in (True, False))
+    st0 = first.init(jax.random.PRNGKey(2))
+    s_first, _ = first.update(st0, b)
+    s_after, _ = after.update(st0, b)
+    for a, c in zip(leaves(s_first.critic), leaves(s_after.critic), strict=True):  # the critic step is the same
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    aopt, _ = first._opts()
+    g = jax.grad(lambda actor: first.actor_loss(actor, st0.critic, b)[0])(st0.actor)
+    upd, _ = aopt.update(g, st0.actor_opt, st0.actor)
+    for a, e in zip(leaves(s_first.actor), leaves(jax.tree_util.tree_map(lambda p, u: p + u, st0.actor, upd)),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(e), rtol=1e-6, atol=1e-7)
+    assert any(not np.allclose(np.asarray(a), np.asarray(c)) for a, c in zip(leaves(s_first.actor),
+                                                                           leaves(s_after.actor), strict=True))
+
+
 @pytest.mark.parametrize("batch_norm", [False, True])
 def test_weight_decay_only_on_weights(batch_norm):
     agent = DDPG(ddpg_config("ddpg_paper", critic_lr=1e-9, actor_hidden=(8,), critic_hidden=(8, 8), batch_norm=batch_norm), 2, 1)

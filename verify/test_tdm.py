@@ -421,6 +421,12 @@ def test_rollout_tau_counts_down_and_wraps():
     np.testing.assert_array_equal(np.asarray(_agent(LAY3, {"max_tau": 0}).rollout_tau(jnp.arange(4.0))), [0, 0, 0, 0])
 
 
+def test_rollout_tau_remaining_horizon_ends_at_zero():
+    """tau_schedule "remaining" (Algorithm 4 line 4, MPC(.., T - t)): min(max_tau, H - 1 - t), tau 0 at the last step."""
+    agent = _agent(LAY3, {"max_tau": 3, "tau_schedule": "remaining"})  # horizon 10
+    np.testing.assert_array_equal(np.asarray(agent.rollout_tau(jnp.arange(10.0))), [3, 3, 3, 3, 3, 3, 3, 2, 1, 0])
+
+
 # ------------------------------------------------------------------------ 6. planners
 def test_reacher_planner_picks_the_best_candidate():
     """Eq. 5.8 with the tip held (B.1.6), 3 inputs: the free components are lo + (hi - lo) U from the key (lo, hi:

@@ -21,25 +21,37 @@ from common.loop import _action_map, evaluate
 from papers.tdm_iclr18 import experiments, goals
 
 
-def load_tdm(run_dir: str, extraction: str | None = None, candidates: int | None = None):
-    """``(agent, state, task)`` of a TDM run folder's latest checkpoint, with the extraction overridden."""
+def load_tdm(run_dir: str, extraction: str | None = None, candidates: int | None = None, **tdm_overrides):
+    """``(agent, state, task)`` of a TDM run folder's latest checkpoint, with the extraction (and any other
+    :class:`hparams.TDMConfig` field that only changes acting, e.g. ``tau_schedule``) overridden."""
+    agent, state, task, _ = load_tdm_checkpoint(run_dir, extraction, candidates, **tdm_overrides)
+    return agent, state, task
+
+
+def load_tdm_checkpoint(run_dir: str, extraction: str | None = None, candidates: int | None = None,
+                        step: int | None = None, **tdm_overrides):
+    """``(agent, state, task, arrays)``: :func:`load_tdm` of checkpoint ``step`` (None: the latest), with all the
+    checkpoint's arrays (the replay under ``replay/``)."""
     cfg = runs.read_json(f"{run_dir}/config.json")
     if cfg.get("method") != "tdm":
         raise ValueError(f"{run_dir} holds a {cfg.get('method')!r} run, not a TDM run")
-    tdm = dict(cfg["tdm"])
+    tdm = {**cfg["tdm"], **tdm_overrides}
     if extraction:
         tdm["extraction"] = extraction
     if candidates:
         tdm["goal_candidates"] = candidates
     ddpg = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg["agent"].items()}
     agent = experiments.make_tdm(cfg["task"], tdm, ddpg)
-    latest = runs.latest_checkpoint(f"{run_dir}/checkpoints")
-    if latest is None:
-        raise ValueError(f"{run_dir} has no checkpoint")
-    arrays, _ = latest
+    if step is None:
+        latest = runs.latest_checkpoint(f"{run_dir}/checkpoints")
+        if latest is None:
+            raise ValueError(f"{run_dir} has no checkpoint")
+        arrays, _ = latest
+    else:
+        arrays, _ = runs.load_checkpoint(f"{run_dir}/checkpoints/ckpt_{step:012d}.json")
     template = jax.device_get(agent.init(jax.random.PRNGKey(0)))
     state = runs.unflatten_like(template, {k[len("agent/"):]: v for k, v in arrays.items() if k.startswith("agent/")})
-    return agent, jax.tree_util.tree_map(jnp.asarray, state), cfg["task"]
+    return agent, jax.tree_util.tree_map(jnp.asarray, state), cfg["task"], arrays
 
 
 def main(argv: list[str] | None = None) -> int:

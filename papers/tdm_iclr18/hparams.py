@@ -18,6 +18,8 @@ DDPG_PRESET = "ch5"
 RELABELS = ("future", "buffer")
 LOSSES = ("mse", "huber")
 EXTRACTIONS = ("auto", "eq_5_8", "eq_5_9")
+TAU_SCHEDULES = ("cycle", "remaining")
+TAU_INPUTS = ("raw", "scaled")
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,12 @@ class TDMConfig:
     loss: str = hp("mse", choices=LOSSES)  # Algorithm 4 line 11: squared error (rlkit: Huber, delta 1)
     extraction: str = hp("auto", choices=EXTRACTIONS)  # B.1.6: Eq. 5.8 for reacher and pusher, Eq. 5.9 otherwise
     goal_candidates: int = hp(10_000, lo=1)  # B.1.6: "sample 10,000 different vectors and choose the best value"
+    # The rollout's tau at episode step t. "cycle": max_tau, max_tau - 1, ..., 0, max_tau, ... (rlkit, REFERENCE.md);
+    # "remaining": min(max_tau, H - 1 - t), Algorithm 4 line 4's MPC(r_c, s_t, Q, T - t), so the last action has tau 0.
+    tau_schedule: str = hp("cycle", choices=TAU_SCHEDULES)
+    # How tau enters Q and pi. "raw": the integer as a scalar input (rlkit, REFERENCE.md); "scaled": tau / max_tau in
+    # [0, 1] (named option; RESULTS.md "Diagnosis": with raw tau the critic's second layer is dead at tau = max_tau).
+    tau_input: str = hp("raw", choices=TAU_INPUTS)
 
     def __post_init__(self):
         validate(self)

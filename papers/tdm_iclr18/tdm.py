@@ -85,7 +85,16 @@ class TDM(DDPG):
 
     def f(self, critic, x, action) -> jax.Array:
         """The goal-conditioned model f(s, a, g, tau) (the critic network's raw output)."""
-        return mlp_apply(critic, x, extra=action, extra_at=self.cfg.critic_action_layer)
+        return mlp_apply(critic, self.net_input(x), extra=action, extra_at=self.cfg.critic_action_layer)
+
+    def net_input(self, x) -> jax.Array:
+        """What the networks see of ``x = [s | g | tau]``: as it is, or with tau / max_tau (``tau_input``)."""
+        if self.tdm.tau_input == "raw":
+            return x
+        return x.at[..., -1].multiply(1.0 / max(self.tdm.max_tau, 1))
+
+    def policy_bn(self, actor, stats, obs, train: bool):
+        return super().policy_bn(actor, stats, self.net_input(obs), train)
 
     def q_bn(self, critic, stats, obs, action, train: bool):
         return jnp.sum(self.q_vec(critic, obs, action), axis=-1), stats
@@ -142,9 +151,13 @@ class TDM(DDPG):
 
     # ------------------------------------------------------------------ acting (Algorithm 4 lines 4-5)
     def rollout_tau(self, t: jax.Array) -> jax.Array:
-        """tau at episode step ``t``: max_tau, max_tau - 1, ..., 0, max_tau, ... (REFERENCE.md)."""
+        """tau at episode step ``t``: ``cycle`` max_tau, max_tau - 1, ..., 0, max_tau, ... (REFERENCE.md);
+        ``remaining`` min(max_tau, H - 1 - t) (Algorithm 4 line 4: the horizon left, 0 at the last step)."""
+        t = t.astype(jnp.int32)
+        if self.tdm.tau_schedule == "remaining":
+            return jnp.clip(self.lay.horizon - 1 - t, 0, self.tdm.max_tau).astype(jnp.float32)
         m = self.tdm.max_tau + 1
-        return (self.tdm.max_tau - jnp.mod(t.astype(jnp.int32), m)).astype(jnp.float32)
+        return (self.tdm.max_tau - jnp.mod(t, m)).astype(jnp.float32)
 
     def choose(self, actor, critic, x, key) -> tuple[jax.Array, jax.Array]:
         """``(goal, action)`` of one input ``x = [s | g | t]`` by Eq. 5.9 or Eq. 5.8 (the planner)."""
