@@ -153,11 +153,51 @@ def qprop_holds_fn(method: str) -> Callable[[dict], bool]:
     return lambda s: s["first"] < 10.0 and s["last2_mean"] > QPROP_FLOORS[method]
 
 
+# ----------------------------------------------------------------------------- TDM, 7-DoF reacher
+TDM_TASK = "reacher7dof"
+# The TDM test: the reacher preset (I = 25, Eq. 5.9, ...) with the target networks Polyak-averaged after every update
+# (target_every 1, the DDPG paper's rule): the setting that learns fastest early (papers/tdm_iclr18/RESULTS.md,
+# "Diagnosis"; the default, once per env step, needs ~8,000 steps), so that 3,000 env steps show learning.
+TDM_OVERRIDES = {"agent.target_every": 1}
+
+
+def tdm_loop(**kw):
+    from common.config import replace
+    from common.loop import LoopConfig
+
+    base = dict(total_steps=3000, learning_starts=1000, eval_every=500, eval_episodes=5, checkpoint_every=1000,
+                progress_every_s=0.0)
+    return replace(LoopConfig(), {**base, **kw})
+
+
+def tdm_run(seed: int, d: Path) -> None:
+    from papers.tdm_iclr18.experiments import run_one, split
+
+    _, parts = split(TDM_OVERRIDES)
+    run_one(TDM_TASK, seed, "tdm", parts, tdm_loop(), d, False, {"budget": "test"})
+
+
+def tdm_stats(m: dict) -> dict:
+    d = m["eval_final_distance"]
+    return {"first": float(d[0]), "last": float(d[-1]), "best_last3": float(d[-3:].min())}
+
+
+# Uniform-random actions end at 0.848 (common/tasks, 10 episodes); the first evaluation is before any update.
+TDM_CEIL = 0.5
+TDM_GAIN = 0.2
+
+
+def tdm_holds(s: dict) -> bool:
+    return s["best_last3"] < TDM_CEIL and s["best_last3"] < s["first"] - TDM_GAIN
+
+
 CASES = {
     "ddpg": Case("ddpg", ddpg_run, ddpg_stats, ddpg_holds,
                  f"DDPG cleanrl, {DDPG_TASK}, 6,000 steps: best of the last 3 evals > {DDPG_FLOOR}"),
     "naf": Case("naf", naf_run, naf_stats, naf_holds,
                 f"NAF, {NAF_TASK}, 8,000 steps: best of the last 3 evals > first + {NAF_GAIN} and > {NAF_FLOOR}"),
+    "tdm": Case("tdm", tdm_run, tdm_stats, tdm_holds,
+                f"TDM, {TDM_TASK}, 3,000 steps: best of the last 3 final distances < {TDM_CEIL} and < first - {TDM_GAIN}"),
     **{m: Case(m, qprop_run_fn(m), qprop_stats, qprop_holds_fn(m),
                f"{m}, {DDPG_TASK}, 20 iterations of 1,000: mean train return of the last 2 > {QPROP_FLOORS[m]} "
                f"(mean over seeds {QPROP_SEEDS[m]})")

@@ -127,6 +127,12 @@ def test_grids_follow_the_thesis():
     t, d = hparams.tdm_configs("ant_pos")
     assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position (REFERENCE.md)
     assert d.tau == 1e-3 and d.actor_hidden == (300, 300) and d.critic_action_layer == 0  # B.1.3, rlkit
+    # B.1.3's polyak 0.999 once per env step; the measured departures (hparams.TDM_DEPARTURES, RESULTS.md "Diagnosis")
+    assert d.target_every == 0 and d.actor_first and (t.loss, t.rollout_goal_fraction) == ("huber", 0.25)
+    t, d = hparams.tdm_configs("reacher7dof")
+    assert t.extraction == "eq_5_9" and d.updates_per_step == 25  # rlkit reacher_7dof: Eq. 5.9 goal, I = 25
+    local = dict(dict(e["fig_5_2"].grids["local"].method_overrides)["tdm"])
+    assert "agent.updates_per_step" not in local  # the local budget is the authors' reacher run: the preset's I = 25
 
 
 def test_evaluate_cli_reloads_a_tdm_checkpoint(short_run, capsys):

@@ -90,17 +90,17 @@ def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- budgets
-# smoke: seconds. local: what 2 CPU cores fit in minutes per run (README "What we ran"): 10,000
-# env steps (100 reacher / 200 pusher episodes), evaluation every 1,000 steps on 5 test
-# episodes, TDM at I = 5 (from B.1.2's grid {1, 5, 10}; the presets' 25 costs 5x the compute) and
-# 1,000 Eq. 5.8 candidates (B.1.6: 10,000). paper: Fig. 5.2's x axes (up to a few 100k steps).
+# smoke: seconds. local: the authors' reacher budget (rlkit's reacher_7dof example: 10,000 env steps at
+# I = 25, REFERENCE.md; 100 reacher / 200 pusher episodes), evaluation every 1,000 steps on 5 test
+# episodes, TDM at its presets' I and 1,000 Eq. 5.8 candidates where Eq. 5.8 is used (B.1.6: 10,000).
+# paper: Fig. 5.2's x axes (up to a few 100k steps).
 SMOKE_LOOP = {"loop.total_steps": 400, "loop.learning_starts": 200, "loop.eval_every": 200,
               "loop.eval_episodes": 2, "loop.checkpoint_every": 200, "loop.progress_every_s": 0.0}
 LOCAL_LOOP = {"loop.total_steps": 10_000, "loop.learning_starts": 1_000, "loop.eval_every": 1_000,
               "loop.eval_episodes": 5, "loop.checkpoint_every": 2_000}
 PAPER_LOOP = {"loop.total_steps": 500_000, "loop.learning_starts": 10_000, "loop.eval_every": 5_000,
               "loop.eval_episodes": 10, "loop.checkpoint_every": 50_000}
-LOCAL_TDM = {"agent.updates_per_step": 5, "tdm.goal_candidates": 1_000}
+LOCAL_TDM = {"tdm.goal_candidates": 1_000}
 SMOKE_TDM = {"agent.updates_per_step": 2, "tdm.goal_candidates": 64}
 SMOKE_MB = {"mb.norm_rollouts": 2, "mb.n_sequences": 32}
 _ALGO = {m: {"algo": m} for m in ALGOS}

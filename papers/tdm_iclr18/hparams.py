@@ -48,14 +48,31 @@ class TDMConfig:
 # Per-task points. The thesis reports its grids (B.1.2) but not the point chosen per task; these
 # are the authors' example scripts (REFERENCE.md: rlkit reacher_7dof / cheetah / ant_position /
 # ant_position_and_velocity), except the pusher, which has no example there (ours: the reacher's
-# scale and I, tau_max 15 from the B.1.2 grid). "I" is DDPGConfig.updates_per_step.
+# scale and I, tau_max 15 from the B.1.2 grid). "I" is DDPGConfig.updates_per_step. "extraction", where
+# given, departs from B.1.6's choice ("auto"): on the reacher the thesis's Eq. 5.8 candidate search fails
+# (RESULTS.md "Diagnosis": f does not rank its candidates) and rlkit's reacher example hands the full-state
+# goal to the policy, Eq. 5.9.
 TASK_PRESETS: dict[str, dict] = {
-    "reacher7dof": {"max_tau": 10, "reward_scale": 100.0, "I": 25},  # rlkit (max_tau 10 is outside B.1.2's grid)
+    "reacher7dof": {"max_tau": 10, "reward_scale": 100.0, "I": 25, "extraction": "eq_5_9"},  # rlkit (max_tau 10 is outside B.1.2's grid)
     "pusher2d": {"max_tau": 15, "reward_scale": 100.0, "I": 25},  # ours (see above)
     "cheetah_vel": {"max_tau": 10, "reward_scale": 10.0, "I": 25},  # rlkit
     "ant_pos": {"max_tau": 49, "reward_scale": 10.0, "I": 5},  # rlkit
     "ant_posvel": {"max_tau": 32, "reward_scale": 1000.0, "I": 10},  # rlkit
 }
+# Departures of every task's TDM from the thesis's literal settings, each the authors' code's value (REFERENCE.md,
+# rlkit v0.1.2) and each decided by a measurement (RESULTS.md "Diagnosis"); the thesis's values stay reachable as
+# options (README "Thesis-literal TDM"):
+# - loss Huber (delta 1) instead of Algorithm 4 line 11's squared error, and 25% of each minibatch keeping its
+#   rollout goal (B.1.1 relabels every sample): with both, the reacher learned (0.23 at 10,000 steps, seed 0); with
+#   the thesis's two it was at 0.72 at 8,000 steps (same seed, same target rule).
+# - the actor steps before the critic (rlkit's order; the thesis does not say).
+TDM_DEPARTURES = {"loss": "huber", "rollout_goal_fraction": 0.25}
+DDPG_DEPARTURES = {"actor_first": True,
+                   # B.1.3's "polyak averaging coefficient of 0.999" read as one Polyak step per env step
+                   # (DDPGConfig.target_every 0), not per gradient step: at I = 25 a per-update 0.999 has a time
+                   # constant of 40 env steps and TDM diverges (RESULTS.md "Diagnosis"); per env step it is 1,000 env
+                   # steps, the period of rlkit's hard target copy. A reading of the thesis, not a departure.
+                   "target_every": 0}
 
 
 def tdm_configs(task: str, tdm: dict | None = None, ddpg: dict | None = None) -> tuple[TDMConfig, DDPGConfig]:
@@ -63,7 +80,8 @@ def tdm_configs(task: str, tdm: dict | None = None, ddpg: dict | None = None) ->
     if task not in TASK_PRESETS:
         raise ConfigError(f"no TDM preset for task {task!r}; known: {sorted(TASK_PRESETS)}")
     p = TASK_PRESETS[task]
-    tcfg = replace(TDMConfig(), {"max_tau": p["max_tau"], "reward_scale": p["reward_scale"], **(tdm or {})})
+    point = {k: v for k, v in p.items() if k != "I"}
+    tcfg = replace(TDMConfig(), {**TDM_DEPARTURES, **point, **(tdm or {})})
     # gamma 1: Eq. 5.5 has no discount (TDM's target never reads gamma; the value keeps config.json truthful)
-    dcfg = ddpg_config(DDPG_PRESET, **{"updates_per_step": p["I"], "gamma": 1.0, **(ddpg or {})})
+    dcfg = ddpg_config(DDPG_PRESET, **{"updates_per_step": p["I"], "gamma": 1.0, **DDPG_DEPARTURES, **(ddpg or {})})
     return tcfg, dcfg
