@@ -367,11 +367,6 @@ class MetricsLog:
         with open(self.path, newline="", encoding="utf-8") as f:
             self.rows = list(csv.DictReader(f))
 
-    def truncate(self, max_env_steps: int) -> None:
-        """Drop rows logged after a checkpoint (resume repeats them exactly)."""
-        self.rows = [r for r in self.rows if int(float(r["env_steps"])) <= max_env_steps]
-        self._write()
-
     def resume(self, saved_rows: Sequence[Mapping[str, str]] | None, step: int,
                step_column: str = "env_steps") -> str | None:
         """Bring ``metrics.csv`` back to a checkpoint at ``step`` before a run continues from it.

@@ -99,7 +99,7 @@ class Durations:
     # section ch5 (the TDM preset acts at a few env steps/s, so its loops are shorter)
     ch5_learning_starts: int = 200  # env steps before learning starts (a multiple of reacher7dof's H = 100)
     ch5_steps: int = 500  # env steps timed: DDPG, TDM at the local budget, model-based
-    ch5_preset_steps: int = 60  # env steps timed: TDM at the task preset
+    ch5_preset_steps: int = 60  # env steps timed: TDM (I = 25)
     ch4_iterations: int = 5  # section ch4: policy iterations of 5,000 steps per method (the first, compiling, is dropped)
     ch3mb_steps: int = 300  # section ch3mb: env steps timed per Algorithm 2 variant, after imagination starts
 
@@ -473,11 +473,12 @@ def print_ch3(res: dict) -> None:
 CH5_TASK = "reacher7dof"  # Fig. 5.2's 7-DoF reacher (100-step episodes, 7 actions, Eq. 5.8 goal choice)
 CH5_WARMUP = 20  # loop steps after learning starts before the window (the update calls compile in the first 2)
 CH5_EVAL_STEPS = 1  # the loop's closing evaluation, cut short (outside the window; the TDM preset acts slowly)
-CH5_NAMES = {"tdm-preset": "TDM (preset)", "tdm-local": "TDM (local)", "ddpg": "DDPG", "model-based": "model-based"}
+CH5_NAMES = {"tdm-preset": "TDM (preset, Eq. 5.9)", "tdm-eq58": "TDM (Eq. 5.8)", "ddpg": "DDPG", "model-based": "model-based"}
 
 
 def ch5_agents(norm_rollouts: int) -> dict:
-    """TDM at the task preset (I = 25, 10,000 Eq. 5.8 candidates) and at the local budget (I = 5, 1,000),
+    """TDM at the task preset (I = 25, Eq. 5.9: the reacher's default, README "Departures") and with the thesis's
+    Eq. 5.8 (I = 25, 10,000 candidates),
     DDPG preset ch5 (I = 1) on the plain ``[s | g]`` input, and the model-based baseline (I = 1, B.1.4's
     512 x 15 random shooting) with ``norm_rollouts`` normalization rollouts."""
     from papers.tdm_iclr18 import goals
@@ -489,7 +490,7 @@ def ch5_agents(norm_rollouts: int) -> dict:
     ddpg_obs = flat_obs(probe.reset(seed=0)[0]).shape[0]  # [s | g], as common.experiments.run_ddpg
     probe.close()
     return {"tdm-preset": make_tdm(CH5_TASK),
-            "tdm-local": make_tdm(CH5_TASK, {"goal_candidates": 1_000}, {"updates_per_step": 5}),
+            "tdm-eq58": make_tdm(CH5_TASK, {"extraction": "eq_5_8"}),
             "ddpg": DDPG(ddpg_config("ch5"), ddpg_obs, lay.act_dim),
             "model-based": ModelBased(mb_config(norm_rollouts=norm_rollouts), lay)}
 
@@ -515,7 +516,7 @@ def ch5_section(dur: Durations) -> dict:
     probe = goals.make_env(CH5_TASK, 0)
     obs, _ = probe.reset(seed=0)
     probe.close()
-    metrics = {"tdm-preset": TDM_METRICS, "tdm-local": TDM_METRICS, "ddpg": METRIC_NAMES, "model-based": MB_METRICS}
+    metrics = {"tdm-preset": TDM_METRICS, "tdm-eq58": TDM_METRICS, "ddpg": METRIC_NAMES, "model-based": MB_METRICS}
     kern = Kernels(dur, sp.obs_dim, sp.act_dim)  # (its obs/act sizes serve add_update only, unused here)
     upd = {m: kern.add_agent(f"update:ch5-{m}", a) for m, a in agents.items()}
     act = {m: kern.add_act(f"act:ch5-{m}", a, flat_obs(obs) if m == "ddpg" else goals.flat_obs_t(obs))
@@ -525,7 +526,7 @@ def ch5_section(dur: Durations) -> dict:
     for m, a in agents.items():
         kern.rounds(items, (dur.rounds + 1) // 2, m)
         d = dataclasses.replace(dur, learning_starts=ls,
-                                loop_steps=dur.ch5_preset_steps if m == "tdm-preset" else dur.ch5_steps)
+                                loop_steps=dur.ch5_preset_steps if m.startswith("tdm") else dur.ch5_steps)
         _progress(f"ch5 loop {m} on {CH5_TASK} (I = {a.updates_per_step}): {ls} steps before learning starts, "
                   f"{CH5_WARMUP} warm-up, {d.loop_steps} timed")
         kw = {} if m == "ddpg" else {"make_env_fn": lambda s: goals.make_env(CH5_TASK, s), "obs_fn": goals.flat_obs_t}
@@ -541,7 +542,8 @@ def ch5_section(dur: Durations) -> dict:
         act_s = kern.summary(act[m])
         out[m]["ms_per_act"] = act_s["seconds_per_call"] * 1e3
         out[m]["act_rounds"] = act_s["rounds"]
-        out[m]["action_choice"] = (f"Eq. 5.8, {a.plan.n_candidates} candidates" if m.startswith("tdm")
+        out[m]["action_choice"] = (f"Eq. 5.8, {a.plan.n_candidates} candidates" if m == "tdm-eq58"
+                                   else "Eq. 5.9 (policy + OU noise)" if m.startswith("tdm")
                                    else f"shooting {a.cfg.n_sequences}x{a.cfg.plan_horizon}" if m == "model-based"
                                    else "policy + OU noise")
         out[m]["env_only_steps_per_s"] = env["env_steps_per_s"]
@@ -573,8 +575,8 @@ def print_ch5(res: dict) -> None:
     ]
     base = res["ddpg"]["env_steps_per_s"] if "ddpg" in res else float("nan")
     ratio = lambda m: res[m]["env_steps_per_s"] / base if m in res else float("nan")  # noqa: E731
-    note = (f"TDM (preset) / DDPG env steps/s: {ratio('tdm-preset'):.3f}x; TDM (local) / DDPG: "
-            f"{ratio('tdm-local'):.3f}x (same loop, same machine, measured one after the other).\n"
+    note = (f"TDM (preset, Eq. 5.9) / DDPG env steps/s: {ratio('tdm-preset'):.3f}x; TDM (Eq. 5.8) / DDPG: "
+            f"{ratio('tdm-eq58'):.3f}x (same loop, same machine, measured one after the other).\n"
             "update scan and act: medians of rounds interleaved with the loops; share = that time x the loop's "
             "env steps/s (the rest: env.step, store, transfers, resets).")
     print(_table(f"6. Chapter 5: TDM vs DDPG vs model-based training loops on {CH5_TASK} (thesis 5.5, Fig. 5.2)",

@@ -183,6 +183,9 @@ def tdm_stats(m: dict) -> dict:
 
 
 # Uniform-random actions end at 0.848 (common/tasks, 10 episodes); the first evaluation is before any update.
+# Measured so far (learning_margins.csv): seed 0, native code: first 0.78, best of the last three 0.33 (1,820 s while
+# two 10,000-step TDM runs shared the cores). The 5-seed x {native, SSE4_2} measurement is still to do (issue 16),
+# hence the wide floor and the test not yet marked portable.
 TDM_CEIL = 0.5
 TDM_GAIN = 0.2
 

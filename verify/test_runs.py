@@ -27,7 +27,7 @@ def test_status_and_meta(tmp_path):
     assert m2["started"] == m["started"] and len(m2["resumed"]) == 1
 
 
-def test_metrics_log_truncate_and_read(tmp_path):
+def test_metrics_log_resume_and_read(tmp_path):
     log = runs.MetricsLog(tmp_path / "metrics.csv", ["env_steps", "eval_return", "loss"])
     for t in (100, 200, 300):
         log.append({"env_steps": t, "eval_return": -t / 100, "loss": None})
@@ -35,7 +35,7 @@ def test_metrics_log_truncate_and_read(tmp_path):
         log.append({"env_steps": 1, "bogus": 2})
     log2 = runs.MetricsLog(tmp_path / "metrics.csv", log.columns)
     log2.load()
-    log2.truncate(200)
+    assert log2.resume(None, 200) is None  # a checkpoint of an older version (no saved rows): keep rows up to 200
     m = runs.read_metrics(tmp_path / "metrics.csv")
     np.testing.assert_array_equal(m["env_steps"], [100, 200])
     assert np.isnan(m["loss"]).all()

@@ -14,7 +14,7 @@ from common.config import ConfigError, replace
 from common.loop import LoopConfig
 from papers.tdm_iclr18 import experiments, hparams
 from papers.tdm_iclr18.experiments import run_one, split
-from verify import pins
+from verify import margins, pins
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "reacher7dof"
@@ -43,6 +43,19 @@ def test_first_updates_regression(method, tmp_path, num_regression):
     pins.FIRST_UPDATES[f"tdm_{method}"](d)
     num_regression.check(pins.pin_values(d), basename=f"test_first_updates_regression_{method}",
                          default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+
+
+def test_tdm_gets_better_on_the_reacher(tmp_path):
+    """TDM learns the 7-DoF reacher through the real loop: the preset (I = 25, Eq. 5.9, Huber, 25% rollout goals)
+    with per-update Polyak targets, 3,000 env steps; the best of the last three final distances is below
+    margins.TDM_CEIL and margins.TDM_GAIN below the first evaluation (before any update; random actions: 0.85).
+    Margins: verify/results/learning_margins.csv (``python -m verify.margins --cases tdm``; native code only so
+    far, hence not yet marked portable)."""
+    d = tmp_path / "run"
+    margins.tdm_run(0, d)
+    m = runs.read_metrics(d / "metrics.csv")
+    s = margins.tdm_stats(m)
+    assert margins.tdm_holds(s), (s, m["eval_final_distance"])
 
 
 def test_short_run_is_deterministic_on_this_machine(short_run, tmp_path):
@@ -148,3 +161,28 @@ def test_evaluate_cli_reloads_a_tdm_checkpoint(short_run, capsys):
         return
     assert rc == 0, err
     assert "task_goal (eq_5_9" in out and "reacher_free (eq_5_8, 16 candidates)" in out and "final distance" in out
+
+
+def test_diagnose_experiments_on_a_checkpoint(short_run, tmp_path, capsys):
+    """papers.tdm_iclr18.diagnose on a TDM run folder: the shares of each goal-component group sum to 1, the
+    active fractions are fractions for every tau, and the Eq. 5.8 ranking plays candidates out in the simulator
+    (the oracle's candidate is never worse than the argmax or the average); rows go to the CSV."""
+    from papers.tdm_iclr18 import diagnose
+
+    method, d = short_run
+    if method != "tdm":
+        pytest.skip("TDM run folders only")
+    share = dict(diagnose.reward_share(str(d), None, batches=2))
+    for kind in ("reward_share", "td_error_share"):
+        total = sum(v for k, v in share.items() if k.startswith(kind))
+        assert total == pytest.approx(1.0, rel=1e-5)
+    dead = dict(diagnose.dead_units(str(d), None, batches=1))
+    max_tau = hparams.TASK_PRESETS[TASK]["max_tau"]
+    assert len(dead) == (max_tau + 1) * 2 * 2 and all(0.0 <= v <= 1.0 for v in dead.values())
+    r = dict(diagnose.rank(str(d), None, episodes=1, candidates=8, every=50))
+    assert r["states"] == 2
+    assert r["true_dist[best candidate]"] <= min(r["true_dist[argmax score]"], r["true_dist[mean candidate]"]) + 1e-9
+    out = tmp_path / "diag.csv"
+    assert diagnose.main(["reward-share", str(d), "--csv", str(out)]) == 0
+    assert "reward_share[tip xyz]" in out.read_text() and "reward-share: mean_l1_reward" in capsys.readouterr().out
+    assert diagnose.main(["rank", str(tmp_path / "missing")]) == 2

@@ -41,6 +41,7 @@ import numpy as np
 from scipy import stats
 
 from common import runs
+from common.config import ConfigError
 from common.loop import _action_map
 from common.replay import Replay
 from papers.tdm_iclr18 import goals
@@ -91,7 +92,7 @@ def dead_units(run_dir: str, step: int | None, batches: int = 4) -> list[tuple[s
         for i, layer in enumerate(params[:-1]):
             if extra is not None and i == extra_at:
                 h = jnp.concatenate([h, extra], axis=-1)
-            h = jax.nn.relu(h @ layer["w"] + layer["b"])
+            h = jax.nn.relu(h @ layer["w"] + layer["b"][None, :])
             out.append(float(jnp.mean(h > 0)))
         return out
 
@@ -192,10 +193,10 @@ def acting(run_dir: str, step: int | None, episodes: int = 10, candidates: int =
             try:
                 agent, state, task, _ = load_tdm_checkpoint(run_dir, extraction=ext, candidates=candidates, step=step,
                                                             tau_schedule=sched)
-            except Exception as e:  # eq_5_8 is not defined for every task
+            except ConfigError:  # Eq. 5.8 is defined for the reacher and the pusher only (B.1.6)
                 if ext == "eq_5_8":
                     continue
-                raise e
+                raise
             greedy = jax.jit(lambda x, agent=agent, state=state: agent.act(state, x, False)[1])
             env = goals.make_env(task, seed0)
             to_env = _action_map(env.action_space)
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in rows:
                 print(f"{run_dir} step {step} {args.experiment}: {k} = {v:.4g}")
                 out.append({"run": run_dir, "step": step, "experiment": args.experiment, "key": k, "value": v})
-    except (ValueError, OSError, runs.CheckpointError) as e:
+    except (ValueError, OSError, ConfigError, runs.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.csv:

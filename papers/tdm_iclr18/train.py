@@ -1,8 +1,8 @@
 """Chapter 5 (Temporal Difference Models) entry point: one (task, method, seed) run, or a named grid.
 
 With no arguments it is the repository's main job (``make demo``): TDM on the 7-DoF reacher,
-seed 0, the ``local`` budget (10,000 env steps, I = 5, 1,000 Eq. 5.8 candidates), with progress
-lines, into ``runs/tdm_iclr18/single/reacher7dof/tdm/seed0`` (config, metrics.csv, checkpoints,
+seed 0, the ``local`` budget (the authors' reacher run: 10,000 env steps at I = 25, Eq. 5.9; README
+"Departures"), with progress lines, into ``runs/tdm_iclr18/single/reacher7dof/tdm/seed0`` (config, metrics.csv, checkpoints,
 curve.png: final distance to the goal and return against env steps).
 
     python papers/tdm_iclr18/train.py                                       # the main job
