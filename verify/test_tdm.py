@@ -421,6 +421,19 @@ def test_rollout_tau_counts_down_and_wraps():
     np.testing.assert_array_equal(np.asarray(_agent(LAY3, {"max_tau": 0}).rollout_tau(jnp.arange(4.0))), [0, 0, 0, 0])
 
 
+def test_tau_input_scaled_is_tau_over_max_tau_at_both_networks():
+    """tau_input "scaled": Q and pi of x = [s | g | tau] are the raw networks' outputs at [s | g | tau / max_tau]."""
+    raw, scaled = _agent(LAY3, {"max_tau": 4}), _agent(LAY3, {"max_tau": 4, "tau_input": "scaled"})
+    st = raw.init(jax.random.PRNGKey(0))
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(5, LAY3.in_dim)), jnp.float32).at[:, -1].set(3.0)
+    xs = x.at[:, -1].set(0.75)
+    a = scaled.policy(st.actor, x)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(raw.policy(st.actor, xs)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(scaled.q_vec(st.critic, x, a)), np.asarray(raw.q_vec(st.critic, xs, a)),
+                               rtol=1e-6)
+    assert not np.allclose(np.asarray(scaled.policy(st.actor, x)), np.asarray(raw.policy(st.actor, x)))
+
+
 def test_rollout_tau_remaining_horizon_ends_at_zero():
     """tau_schedule "remaining" (Algorithm 4 line 4, MPC(.., T - t)): min(max_tau, H - 1 - t), tau 0 at the last step."""
     agent = _agent(LAY3, {"max_tau": 3, "tau_schedule": "remaining"})  # horizon 10

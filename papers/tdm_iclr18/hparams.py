@@ -61,10 +61,10 @@ TASK_PRESETS: dict[str, dict] = {
 }
 # Departures of every task's TDM from the thesis's literal settings, each the authors' code's value (REFERENCE.md,
 # rlkit v0.1.2) and each decided by a measurement (RESULTS.md "Diagnosis"); the thesis's values stay reachable as
-# options (README "Thesis-literal TDM"):
+# options (README "Departures from the thesis's literal settings"):
 # - loss Huber (delta 1) instead of Algorithm 4 line 11's squared error, and 25% of each minibatch keeping its
 #   rollout goal (B.1.1 relabels every sample): with both, the reacher learned (0.23 at 10,000 steps, seed 0); with
-#   the thesis's two it was at 0.72 at 8,000 steps (same seed, same target rule).
+#   the thesis's two it ended at 0.50 (same seed, same target rule).
 # - the actor steps before the critic (rlkit's order; the thesis does not say).
 TDM_DEPARTURES = {"loss": "huber", "rollout_goal_fraction": 0.25}
 DDPG_DEPARTURES = {"actor_first": True,
