@@ -447,8 +447,9 @@ def test_reacher_planner_picks_the_best_candidate():
     nearest the target, by brute force in float64 numpy over the same 50 candidates; its tip is the target, its
     angles within the limits, velocities 0; the action is pi at that candidate (to 1e-4: float32 vs float64).
     act(explore=False) is choose with the key folded with t."""
-    agent = make_tdm("reacher7dof", {"goal_candidates": 50}, {"actor_hidden": (32, 32), "critic_hidden": (32, 32)})
-    assert agent.plan == goals.planner("reacher7dof", "auto", 50)
+    agent = make_tdm("reacher7dof", {"goal_candidates": 50, "extraction": "eq_5_8"},
+                     {"actor_hidden": (32, 32), "critic_hidden": (32, 32)})  # the preset is Eq. 5.9 (issue 16)
+    assert agent.plan == goals.planner("reacher7dof", "eq_5_8", 50)
     p = agent.plan
     assert p.kind == "reacher_free" and p.n_candidates == 50
     lo, hi = np.asarray(p.lo), np.asarray(p.hi)
