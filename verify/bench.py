@@ -550,6 +550,17 @@ def ch5_section(dur: Durations) -> dict:
     return out
 
 
+def _eval_share(r: dict) -> float:
+    """Share of a local run's time spent evaluating (papers/tdm_iclr18/experiments.LOCAL_LOOP: episodes every
+    eval_every env steps), from the measured parts: an evaluation is episodes x horizon x (one act + one env step);
+    the training between two is eval_every / (the loop's env steps/s)."""
+    from papers.tdm_iclr18.experiments import LOCAL_LOOP
+
+    ev = LOCAL_LOOP["loop.eval_episodes"] * tasks.spec(CH5_TASK).horizon * (
+        r["ms_per_act"] * 1e-3 + 1.0 / r["env_only_steps_per_s"])
+    return ev / (ev + LOCAL_LOOP["loop.eval_every"] / r["env_steps_per_s"])
+
+
 def print_ch5(res: dict) -> None:
     ms = list(res)
     g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
@@ -572,6 +583,8 @@ def print_ch5(res: dict) -> None:
             100 * r["kernel"]["us_per_update"] * 1e-6 * r["updates_per_env_step"] * r["env_steps_per_s"],
             100 * r["ms_per_act"] * 1e-3 * r["env_steps_per_s"]))],
         [f"env steps/s, {CH5_TASK} alone (random actions)", *g(lambda r: f"{r['env_only_steps_per_s']:.0f}")],
+        ["evaluation share of a local run (its episodes x horizon x (act + env step))",
+         *g(lambda r: f"{100 * _eval_share(r):.1f}%")],
     ]
     base = res["ddpg"]["env_steps_per_s"] if "ddpg" in res else float("nan")
     ratio = lambda m: res[m]["env_steps_per_s"] / base if m in res else float("nan")  # noqa: E731

@@ -186,3 +186,28 @@ def test_diagnose_experiments_on_a_checkpoint(short_run, tmp_path, capsys):
     assert diagnose.main(["reward-share", str(d), "--csv", str(out)]) == 0
     assert "reward_share[tip xyz]" in out.read_text() and "reward-share: mean_l1_reward" in capsys.readouterr().out
     assert diagnose.main(["rank", str(tmp_path / "missing")]) == 2
+
+
+def test_threads_flag_sets_xla_threads_for_the_run_and_restores_them(monkeypatch, tmp_path):
+    """``--threads 1`` (the demo's default) hands the run the sweep worker's thread settings (sweep.thread_env) and
+    puts the caller's environment back afterwards; ``--threads 0`` leaves XLA_FLAGS alone; a negative count is refused."""
+    from common import sweep
+    from papers.tdm_iclr18 import train
+
+    seen = []
+
+    def fake_run_one(*a, **k):
+        seen.append(train.os.environ.get("XLA_FLAGS", ""))
+        return {"env_steps": 0}
+
+    monkeypatch.setattr(train, "run_one", fake_run_one)
+    monkeypatch.setattr(train, "plot_distance", lambda *a, **k: None)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
+    base = ["--runs-root", str(tmp_path), "--budget", "smoke"]
+    assert train.main(base) == 0
+    assert seen[-1] == sweep.thread_env(1)["XLA_FLAGS"] and "intra_op_parallelism_threads=1" in seen[-1]
+    assert "--xla_cpu_max_isa=SSE4_2" in seen[-1]  # the caller's flags are kept
+    assert train.os.environ["XLA_FLAGS"] == "--xla_cpu_max_isa=SSE4_2"  # restored
+    assert train.main([*base, "--threads", "0"]) == 0
+    assert seen[-1] == "--xla_cpu_max_isa=SSE4_2"
+    assert train.main([*base, "--threads", "-1"]) == 2

@@ -140,29 +140,24 @@ def rank(run_dir: str, step: int | None, episodes: int = 5, candidates: int = 12
     if plan.kind != "reacher_free":
         raise ValueError(f"rank: Eq. 5.8's candidate search exists for reacher7dof only, not {task!r}")
     policy = jax.jit(lambda x: agent.policy(state.actor, x))
-    score_fn = jax.jit(lambda x, a, g: goals.task_reward(task)(agent.f(state.critic, x, a), g))
+    score_fn = jax.jit(lambda x, g: agent.score(state.actor, state.critic, x, g))
     greedy = jax.jit(lambda x: agent.act(state, x, False)[1])
     dist = goals.task_distance(task)
     env = goals.make_env(task, seed0)
     to_env = _action_map(env.action_space)
-    lo, hi = np.asarray(plan.lo), np.asarray(plan.hi)
-    rng = np.random.default_rng(0)
     rho, d_arg, d_mean, d_best, d_goal, d_pred = [], [], [], [], [], []
     for ep in range(episodes):
         ob, _ = env.reset(seed=seed0 + ep)
         for t in range(lay.horizon):
             x = goals.flat_obs_t(ob)
             if t % every == 0:
-                s, g = ob["observation"], ob["desired_goal"]
-                tau = int(agent.rollout_tau(jnp.asarray(float(t))))
-                free = lo + (hi - lo) * rng.uniform(size=(candidates, lo.shape[0]))
-                cand = np.concatenate([free, np.broadcast_to(g[lo.shape[0]:], (candidates, lay.goal_dim - lo.shape[0]))],
-                                      axis=-1)
-                cand = np.concatenate([g[None], cand]).astype(np.float32)  # row 0: the episode's goal (Eq. 5.9)
-                xs = lay.join(jnp.broadcast_to(jnp.asarray(s), (cand.shape[0], s.shape[0])), jnp.asarray(cand),
-                              jnp.full((cand.shape[0],), float(tau)))
-                a0 = np.asarray(policy(xs))
-                score = np.asarray(score_fn(xs, jnp.asarray(a0), jnp.broadcast_to(jnp.asarray(g), cand.shape)))
+                s, g = jnp.asarray(ob["observation"], jnp.float32), jnp.asarray(ob["desired_goal"], jnp.float32)
+                tau = agent.rollout_tau(jnp.asarray(float(t)))
+                cand, xs = agent.candidates(s, g, tau, jax.random.PRNGKey(seed0 + 1000 * ep + t))
+                cand = jnp.concatenate([g[None], cand])  # row 0: the episode's goal (Eq. 5.9)
+                xs = jnp.concatenate([lay.join(s, g, tau)[None], xs])
+                a0, score = (np.asarray(v) for v in score_fn(xs, g))
+                cand, s, g, tau = np.asarray(cand), np.asarray(s), np.asarray(g), int(tau)
                 final = _closed_loop(env, env.unwrapped.get_state(), s, cand, a0, tau, policy, lay, to_env)
                 true = np.asarray(dist(jnp.asarray(lay.phi(final)), jnp.asarray(g)[None]))
                 r = stats.spearmanr(score[1:], -true[1:]).statistic

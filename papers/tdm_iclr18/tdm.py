@@ -159,6 +159,22 @@ class TDM(DDPG):
         m = self.tdm.max_tau + 1
         return (self.tdm.max_tau - jnp.mod(t, m)).astype(jnp.float32)
 
+    def candidates(self, s, g, tau, key) -> tuple[jax.Array, jax.Array]:
+        """Eq. 5.8's candidate goals at ``(s, g, tau)`` with the tip fixed at the target (B.1.6) and their inputs:
+        ``(cand, xs)``, ``cand = [lo + (hi - lo) U | g's fixed part]`` with U from ``key``, ``xs = [s | cand | tau]``."""
+        lay, p = self.lay, self.plan
+        lo, hi = jnp.asarray(p.lo, jnp.float32), jnp.asarray(p.hi, jnp.float32)
+        free = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (p.n_candidates, lo.shape[0]))
+        cand = jnp.concatenate([free, jnp.broadcast_to(g[lo.shape[0]:], (p.n_candidates, lay.goal_dim - lo.shape[0]))],
+                               axis=-1)
+        return cand, lay.join(jnp.broadcast_to(s, (cand.shape[0], s.shape[0])), cand, jnp.full((cand.shape[0],), tau))
+
+    def score(self, actor, critic, xs, g) -> tuple[jax.Array, jax.Array]:
+        """``(a, r_c)`` of candidate inputs ``xs``: pi's action toward each candidate and the task reward of the outcome
+        f predicts for it against the episode's goal ``g`` (Eq. 5.8's objective)."""
+        a = self.policy(actor, xs)
+        return a, task_reward(self.lay.task)(self.f(critic, xs, a), jnp.broadcast_to(g, (xs.shape[0], g.shape[0])))
+
     def choose(self, actor, critic, x, key) -> tuple[jax.Array, jax.Array]:
         """``(goal, action)`` of one input ``x = [s | g | t]`` by Eq. 5.9 or Eq. 5.8 (the planner)."""
         lay, p = self.lay, self.plan
@@ -168,16 +184,9 @@ class TDM(DDPG):
             g = pusher_goal(s, g[2:4])
         if p.kind != "reacher_free":
             return g, self.policy(actor, lay.join(s, g, tau))
-        # Eq. 5.8 with the tip fixed at the target (B.1.6): sample the free components, act toward
-        # each candidate with pi, score r_c of the outcome f predicts, keep the best.
-        lo, hi = jnp.asarray(p.lo, jnp.float32), jnp.asarray(p.hi, jnp.float32)
-        free = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (p.n_candidates, lo.shape[0]))
-        cand = jnp.concatenate([free, jnp.broadcast_to(g[lo.shape[0]:], (p.n_candidates, lay.goal_dim - lo.shape[0]))],
-                               axis=-1)
-        xs = lay.join(jnp.broadcast_to(s, (p.n_candidates, s.shape[0])), cand,
-                      jnp.full((p.n_candidates,), tau))
-        a = self.policy(actor, xs)
-        score = task_reward(lay.task)(self.f(critic, xs, a), jnp.broadcast_to(g, cand.shape))
+        # Eq. 5.8: act toward each candidate with pi, score r_c of the outcome f predicts, keep the best.
+        cand, xs = self.candidates(s, g, tau, key)
+        a, score = self.score(actor, critic, xs, g)
         best = jnp.argmax(score)
         return cand[best], a[best]
 

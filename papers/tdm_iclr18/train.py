@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +70,10 @@ class Args:
     """Root of the run folders."""
     resume: bool = False
     """Continue the run in its folder from its last checkpoint."""
+    threads: int = 1
+    """CPU threads of a single run's XLA and BLAS (sweep.thread_env, what each sweep worker gets; set before JAX starts
+    its backend); 0 leaves the environment's XLA_FLAGS alone. The demo was measured with 1 (README), as the sweep runs
+    its cells with 2 workers on 2 cores."""
     tdm: TDMConfig = TDMConfig()
     ddpg: DDPGConfig = DDPGConfig()
     mb: MBConfig = MBConfig()
@@ -101,6 +106,15 @@ def _defaults(argv: list[str]) -> Args:
                 mb=mb_config(**parts["mb"]), her=her, loop=replace(LoopConfig(), parts["loop"]))
 
 
+def _restore(saved: dict[str, str | None]) -> None:
+    """Put back the thread variables ``--threads`` set (main may be called in a process that goes on)."""
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 def _fields(cfg) -> dict:
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
 
@@ -117,14 +131,22 @@ def main(argv: list[str] | None = None) -> int:
                                "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
         check_flag_groups(argv, USED_GROUPS[args.method], GROUPS, args.method)
         check_seed(args.seed)
+        if args.threads < 0:
+            raise ConfigError(f"--threads {args.threads}: must be >= 0 (0 = leave XLA_FLAGS as set)")
         if args.method != "model_based":  # (mb.run_mb: the replay holds its normalization rollouts, well above a batch)
             check_replay_capacity(args.loop.replay_capacity, args.ddpg.batch_size, "--ddpg.batch-size")
         run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
         parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb),
                  "her": _fields(args.her)}
-        row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
-                      {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
-                      meta={"command": f"{PROG} " + " ".join(argv)})
+        saved = {k: os.environ.get(k) for k in sweep.thread_env(1)}
+        if args.threads:
+            os.environ.update(sweep.thread_env(args.threads))
+        try:
+            row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
+                          {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                          meta={"command": f"{PROG} " + " ".join(argv)})
+        finally:
+            _restore(saved)
     except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
