@@ -183,9 +183,9 @@ def tdm_stats(m: dict) -> dict:
 
 
 # Uniform-random actions end at 0.848 (common/tasks, 10 episodes); the first evaluation is before any update.
-# Measured so far (learning_margins.csv): seed 0, native code: first 0.78, best of the last three 0.33 (1,820 s while
-# two 10,000-step TDM runs shared the cores). The 5-seed x {native, SSE4_2} measurement is still to do (issue 16),
-# hence the wide floor and the test not yet marked portable.
+# Measured (learning_margins.csv, 5 seeds x {native, SSE4_2}, 397-535 s per run two at a time): the best of the last
+# three ends at 0.11-0.33 (native) and 0.13-0.30 (SSE4.2), 0.45-0.79 below the first evaluation (0.73-0.99). The
+# ceiling sits 0.17 above the worst run, the gain 0.25 below the smallest.
 TDM_CEIL = 0.5
 TDM_GAIN = 0.2
 

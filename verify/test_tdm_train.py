@@ -45,12 +45,14 @@ def test_first_updates_regression(method, tmp_path, num_regression):
                          default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
 
 
+@pytest.mark.portable
 def test_tdm_gets_better_on_the_reacher(tmp_path):
     """TDM learns the 7-DoF reacher through the real loop: the preset (I = 25, Eq. 5.9, Huber, 25% rollout goals)
     with per-update Polyak targets, 3,000 env steps; the best of the last three final distances is below
     margins.TDM_CEIL and margins.TDM_GAIN below the first evaluation (before any update; random actions: 0.85).
-    Margins: verify/results/learning_margins.csv (``python -m verify.margins --cases tdm``; native code only so
-    far, hence not yet marked portable)."""
+    Margins: verify/results/learning_margins.csv (``python -m verify.margins --cases tdm``: 5 seeds x {native,
+    SSE4.2}, 0.11-0.33 against the ceiling 0.5). (Before issue 16 the local-budget TDM, I = 5 and Eq. 5.8, ended
+    10,000 steps at 0.81, above the ceiling; this test's exact setting was not run on that code.)"""
     d = tmp_path / "run"
     margins.tdm_run(0, d)
     m = runs.read_metrics(d / "metrics.csv")
