@@ -640,26 +640,29 @@ def plan(experiment: Experiment, budget: str, runs_root: str | os.PathLike) -> l
 
 
 def select(cells: list[tuple[Cell, str]], methods: Sequence[str] | None = None,
-           tasks: Sequence[str] | None = None) -> list[tuple[Cell, str]]:
-    """The cells whose method is in ``methods`` and task in ``tasks`` (``None``: all); a name the
-    grid does not have is a :class:`SweepError` listing the grid's names."""
+           tasks: Sequence[str] | None = None, seeds: Sequence[int] | None = None) -> list[tuple[Cell, str]]:
+    """The cells whose method is in ``methods``, task in ``tasks`` and seed in ``seeds`` (``None``: all); a name
+    or seed the grid does not have is a :class:`SweepError` listing the grid's."""
     for what, names, have in (("method", methods, {c.method for c, _ in cells}),
-                              ("task", tasks, {c.task for c, _ in cells})):
+                              ("task", tasks, {c.task for c, _ in cells}),
+                              ("seed", seeds, {c.seed for c, _ in cells})):
         unknown = sorted(set(names or ()) - have)
         if unknown:
             raise SweepError(f"unknown {what}(s) {unknown} for this grid; known: {sorted(have)}")
-    return [(c, s) for c, s in cells if (methods is None or c.method in methods) and (tasks is None or c.task in tasks)]
+    return [(c, s) for c, s in cells if (methods is None or c.method in methods) and (tasks is None or c.task in tasks)
+            and (seeds is None or c.seed in seeds)]
 
 
 def run_sweep(experiment: Experiment, budget: str, *, runs_root: str | os.PathLike = DEFAULT_RUNS_ROOT,
               workers: int | None = None, backend: str = "process", address: str | None = None,
               capture_output: bool = True, log: Callable[[str], None] | None = None,
-              methods: Sequence[str] | None = None, tasks: Sequence[str] | None = None) -> SweepResult:
+              methods: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+              seeds: Sequence[int] | None = None) -> SweepResult:
     """Run the unfinished cells of ``experiment`` at ``budget`` and return what happened.
 
     ``workers``: parallel processes (process backend; default ``os.cpu_count()``) or the most
     Ray tasks in flight (ray backend; default: all at once, Ray schedules them by CPU).
-    ``methods`` / ``tasks``: run only those cells of the grid (:func:`select`).
+    ``methods`` / ``tasks`` / ``seeds``: run only those cells of the grid (:func:`select`).
     """
     log = log or (lambda s: print(s, flush=True))
     if backend not in ("process", "ray"):
@@ -680,7 +683,7 @@ def run_sweep(experiment: Experiment, budget: str, *, runs_root: str | os.PathLi
         if address:
             _check_reachable(address)
     runs_root = Path(runs_root).resolve()
-    cells = select(plan(experiment, budget, runs_root), methods, tasks)
+    cells = select(plan(experiment, budget, runs_root), methods, tasks, seeds)
     skipped = [c for c, s in cells if s == "done"]
     todo = [(c, s) for c, s in cells if s != "done"]
     n_resume = sum(s == "resume" for _, s in todo)
@@ -898,8 +901,14 @@ def main(argv: Sequence[str] | None = None, experiments: Mapping[str, Experiment
     p.add_argument("--show-output", action="store_true", help="let cells print to the terminal, not sweep.log")
     p.add_argument("--methods", default=None, help="comma-separated: run only these methods of the grid")
     p.add_argument("--tasks", default=None, help="comma-separated: run only these tasks of the grid")
+    p.add_argument("--seeds", default=None, help="comma-separated: run only these seeds of the grid (e.g. to add seeds)")
     args = p.parse_args(argv)
     only = {k: (v.split(",") if v else None) for k, v in (("methods", args.methods), ("tasks", args.tasks))}
+    if args.seeds:
+        try:
+            only["seeds"] = [int(x) for x in args.seeds.split(",")]
+        except ValueError:
+            p.error(f"--seeds {args.seeds!r}: comma-separated whole numbers, e.g. 3,4")
     try:
         known = discover_experiments() if experiments is None else dict(experiments)
         if args.list:

@@ -121,7 +121,7 @@ def test_grid_cells_and_override_precedence():
 
 
 def test_select_a_subset_of_the_grid(tmp_path, capsys):
-    """--methods / --tasks restrict a sweep (and its dry run) to those cells; unknown names are errors."""
+    """--methods / --tasks / --seeds restrict a sweep (and its dry run) to those cells; unknown names are errors."""
     exp = make_experiment()
     cells = sweep.plan(exp, "smoke", tmp_path)
     assert [c.method for c, _ in sweep.select(cells, methods=["bad"])] == ["bad", "bad"]
@@ -132,6 +132,18 @@ def test_select_a_subset_of_the_grid(tmp_path, capsys):
                       experiments={"toy": exp}) == 0
     out = capsys.readouterr().out
     assert "/good/seed0" in out and "/bad/" not in out and "2 cells" in out
+    seeds = {c.seed for c, _ in cells}
+    one = min(seeds)
+    assert {c.seed for c, _ in sweep.select(cells, seeds=[one])} == {one}
+    with pytest.raises(sweep.SweepError, match=r"unknown seed\(s\) \[99\]"):
+        sweep.select(cells, seeds=[99])
+    assert sweep.main(["toy", "--budget", "smoke", "--runs-root", str(tmp_path), "--dry-run", "--seeds", str(one)],
+                      experiments={"toy": exp}) == 0
+    out = capsys.readouterr().out
+    assert f"/seed{one}" in out and all(f"/seed{k}" not in out for k in seeds - {one})
+    with pytest.raises(SystemExit):
+        sweep.main(["toy", "--budget", "smoke", "--runs-root", str(tmp_path), "--dry-run", "--seeds", "a"],
+                   experiments={"toy": exp})
 
 
 @pytest.mark.parametrize("build, match", [
