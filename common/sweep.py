@@ -13,6 +13,7 @@ Running::
     python -m common.sweep <experiment> --budget paper --backend ray --address HOST:6379
     python -m common.sweep --list
     python -m common.sweep <experiment> --budget smoke --dry-run
+    python -m common.sweep <experiment> --budget local --methods ddpg,her --tasks pusher2d --seeds 3,4
 
 Every cell runs in ``<runs-root>/<paper>/<experiment>/<task>/<method>/seed<k>/``. A cell whose
 ``status.json`` says ``done`` is skipped; any other cell runs, with ``resume=True`` when its
