@@ -80,7 +80,10 @@ def _ddpg_loop(budget: dict) -> dict:
 
 TABLE_4_2_METHODS = tuple(m for m in hparams.METHODS if m.endswith(("-pi", "-rand"))
                           and m.rsplit("-", 1)[0] in hparams.TABLE_4_2_ROWS)  # the thesis's rows only
-LOCAL_TABLE_METHODS = ("trpo-pi", "qprop-pi", "ipg_nu0.2-pi", "ipg_nu0.2-rand")
+# issue 18: every Table 4.2 row on HalfCheetah (the thesis's IPG-cv-nu=0.2 with beta = pi is the one row
+# where its nu = 0.2 beats Q-Prop there), plus Q-Prop with standard eta (unbiased) beside the conservative preset
+LOCAL_TABLE_METHODS = ("trpo-pi", "qprop-pi", "qprop_standard-pi", "ipg_nu0.2-pi", "ipg_nu0.2-rand",
+                       "ipg_cv_nu0.2-pi", "ipg_cv_nu0.2-rand", "ipg_nu1-pi", "ipg_nu1-rand")
 FIG_4_1A_METHODS = ("qprop-pi", "ipg_beta_rand05000", "ipg_beta_rand30000", "ipg_beta_last30000")
 FIG_4_1B_METHODS = ("ipg_nu1-pi", "ipg_nu1-ou", "ddpg", "qprop-pi")
 FIG_4_2_METHODS = ("ipg_cv_nu0.2-pi", "qprop-pi", "trpo-pi")
