@@ -20,9 +20,6 @@ replay, sampling key, noise, the env's ``np_random`` state, counters, pending lo
 
 from __future__ import annotations
 
-import math
-import sys
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,6 +32,7 @@ import numpy as np
 
 from common import runs
 from common.config import ConfigError, hp, validate
+from common.lifecycle import Checkpoint, DivergedError, Lifecycle, RunExistsError, open_run  # noqa: F401 (re-exported)
 from common.replay import Replay, replay_add, replay_from_host, replay_init, replay_to_host, transition_spec
 
 BASE_COLUMNS = ("env_steps", "episodes", "wall_time", "train_return", "eval_return", "eval_return_std")
@@ -79,19 +77,6 @@ class Carry(NamedTuple):
     healthy: jax.Array  # False once any agent state entry became non-finite
     msum: dict  # sums of update metrics since the last log row (finite values only)
     mcount: dict  # how many finite values went into msum
-
-
-class DivergedError(RuntimeError):
-    """Training produced non-finite values; the run stopped and its last good checkpoint was kept."""
-
-
-class RunExistsError(runs.RunError):
-    """A run folder already holds a run and ``resume`` was not asked for (or its config differs)."""
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [x for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 def scan_batches(agent: Agent, metric_names: tuple[str, ...], carry, batches):
@@ -176,7 +161,8 @@ def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):
     return fused, boundary, first_act, jax.jit(lambda st, obs: agent.act(st, obs, False)[1])
 
 
-def _action_map(space: gym.spaces.Box) -> Callable[[np.ndarray], np.ndarray]:
+def action_map(space: gym.spaces.Box) -> Callable[[np.ndarray], np.ndarray]:
+    """The map from the agents' actions in [-1, 1] to the env's bounded Box (affine, per dimension)."""
     lo, hi = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ConfigError(f"the task's action space {space} is unbounded; the loop needs a bounded Box")
@@ -212,31 +198,6 @@ def evaluate(env: gym.Env, greedy: Callable, agent_state, episodes: int, seed: i
     return np.asarray(rets), (np.asarray(dists) if dists else None)
 
 
-def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> dict | None:
-    """Start or continue the run in ``run_dir``: the last metrics row if it is already done, else
-    ``None`` after writing config.json (``record``; a resumed run must have the same one), meta.json
-    (versions, git state, machine and ``meta``) and the "running" status."""
-    record = runs.read_json_text(runs.json_text(record))
-    status = runs.read_status(run_dir)
-    if (run_dir / "config.json").exists():
-        if not resume:
-            raise RunExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose another folder")
-        old = runs.read_run_json(run_dir / "config.json")
-        if old != record:
-            diff = sorted(k for k in set(old) | set(record) if old.get(k) != record.get(k))
-            raise RunExistsError(f"{run_dir} holds a run with a different config (differs in {diff}); "
-                                 "use another folder or the same settings")
-        if status and status["state"] == "done":
-            log = runs.MetricsLog(run_dir / "metrics.csv", [])
-            log.load()
-            return log.rows[-1] if log.rows else {}
-    runs.atomic_write_json(run_dir / "config.json", record)
-    runs.write_meta(run_dir, task=record.get("task"), method=record.get("method"), budget=record.get("budget"),
-                    **(meta or {}))
-    runs.write_status(run_dir, "running")
-    return None
-
-
 @runs.exclusive
 def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_dir: str | Path, seed: int,
         record: dict, metric_names: tuple[str, ...], resume: bool = False,
@@ -247,47 +208,36 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
     ``record`` (the resolved config) goes to ``config.json``; a resumed run must have the same one.
     ``meta`` (e.g. the command line) goes to ``meta.json`` beside versions, git state and machine.
     """
-    run_dir = Path(run_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    record = {**record, "loop": asdict(cfg), "seed": seed}
-    done = open_run(run_dir, record, resume, meta)
-    if done is not None:
-        return done
-    has_ckpt = bool(runs.list_checkpoints(ckpt_dir))
-
     env = make_env(seed)
     eval_env = make_env(seed + 1_000_003)
     if not isinstance(env.action_space, gym.spaces.Box):
         raise ConfigError(f"the loop needs a Box action space, the task has {env.action_space}")
-    to_env = _action_map(env.action_space)
+    goal_task = isinstance(env.observation_space, gym.spaces.Dict)  # goal tasks also log the final distance
+    life = Lifecycle.open(run_dir, {**record, "loop": asdict(cfg), "seed": seed},
+                          [*BASE_COLUMNS, *(("eval_final_distance",) if goal_task else ()), *metric_names],
+                          resume=resume, total=cfg.total_steps, meta=meta, name=name,
+                          progress_every_s=cfg.progress_every_s)
+    if life.finished is not None:
+        return life.finished
+    to_env = action_map(env.action_space)
     obs, _ = env.reset(seed=seed)
     obs_dim = int(np.prod(obs_fn(obs).shape))
     act_dim = int(np.prod(env.action_space.shape))
     spec = transition_spec(obs_dim, act_dim)
     fused, boundary, act, greedy = make_step_fns(agent, act_dim, metric_names)
     carry = Carry(agent.init(jax.random.PRNGKey(seed)), replay_init(spec, cfg.replay_capacity),
-                  jax.random.PRNGKey(seed + 1), jnp.array(True), _zeros(metric_names), _zeros(metric_names))
-
-    goal_task = isinstance(env.observation_space, gym.spaces.Dict)
-    log = runs.MetricsLog(run_dir / "metrics.csv",
-                          [*BASE_COLUMNS, *(("eval_final_distance",) if goal_task else ()), *metric_names])
+                  jax.random.PRNGKey(seed + 1), jnp.array(True), metric_zeros(metric_names), metric_zeros(metric_names))
     host = {"env_steps": 0, "episodes": 0, "pending_returns": [], "wall_time": 0.0,
             "next_eval": cfg.eval_every, "next_ckpt": cfg.checkpoint_every, "eval_index": 0}
-    if has_ckpt:
-        arrays, info = runs.latest_checkpoint(ckpt_dir)
-        carry = _restore(carry, arrays)
-        host = info["host"]
+    ckpt = life.restore()
+    if ckpt is not None:
+        carry = _restore(carry, ckpt)
+        host = ckpt.host
         env.reset(seed=seed)
-        env.unwrapped.np_random.bit_generator.state = info["env_rng"]
+        env.unwrapped.np_random.bit_generator.state = ckpt.info["env_rng"]
         obs, _ = env.reset()
-        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
-        if repaired:
-            _progress(name, repaired)
-        _progress(name, f"resumed at env step {host['env_steps']} from {runs.list_checkpoints(ckpt_dir)[-1].name}")
 
-    t0 = time.perf_counter() - host["wall_time"]
-    last_print = time.perf_counter()
-    steps_at_print = host["env_steps"]
+    life.start_clock(host["wall_time"], host["env_steps"])
     ep_return = 0.0
     n_upd = agent.updates_per_step * cfg.update_every
 
@@ -297,12 +247,19 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
 
     def check(healthy, a):
         if not bool(healthy) or not np.all(np.isfinite(a)):
-            msg = (f"non-finite values at env step {host['env_steps']} ("
-                   f"{'agent state' if not bool(healthy) else 'action'}); last logged losses: "
-                   f"{ {k: log.rows[-1].get(k) for k in metric_names} if log.rows else 'none'}. "
-                   f"The last good checkpoint in {ckpt_dir} is kept.")
-            runs.write_status(run_dir, "diverged", msg)
-            raise DivergedError(msg)
+            life.diverged(f"non-finite values at env step {host['env_steps']} ("
+                          f"{'agent state' if not bool(healthy) else 'action'}); last logged losses: "
+                          f"{ {k: life.rows[-1].get(k) for k in metric_names} if life.rows else 'none'}. "
+                          f"The last good checkpoint in {life.ckpt_dir} is kept.")
+
+    def save():
+        c = jax.device_get(carry._replace(replay=None))  # the replay's filled rows only, below
+        arrays = {**runs.flatten_tree(c.agent, "agent/"),
+                  **{f"replay/{k}": v for k, v in replay_to_host(carry.replay).items()},
+                  "loop/key": np.asarray(c.key), "loop/healthy": np.asarray(c.healthy),
+                  **runs.flatten_tree(c.msum, "loop/msum/"), **runs.flatten_tree(c.mcount, "loop/mcount/")}
+        life.save(host["env_steps"], arrays, host, {"env_rng": env.unwrapped.np_random.bit_generator.state},
+                  finite=c.agent)
 
     carry, a = act(carry, obs_fn(obs), random=host["env_steps"] < cfg.random_steps, new_episode=True)
     a = np.asarray(a)
@@ -327,88 +284,52 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
             host["pending_returns"].append(ep_return)
             ep_return = 0.0
         if t >= host["next_eval"] or t == cfg.total_steps:
-            carry = _log_row(carry, log, host, greedy, eval_env, to_env, obs_fn, cfg, seed, t0, metric_names)
-            _progress(name, f"step {t}: eval return {log.rows[-1]['eval_return']} "
-                      f"(train return {log.rows[-1]['train_return'] or '-'})")
+            carry = _log_row(carry, life, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names)
+            life.say(f"step {t}: eval return {life.rows[-1]['eval_return']} "
+                     f"(train return {life.rows[-1]['train_return'] or '-'})")
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-                _save(ckpt_dir, carry, host, env, t0, log)
+                save()
             if t < cfg.total_steps:
                 obs, _ = env.reset()
                 carry, a = act(carry, obs_fn(obs), random=t < cfg.random_steps, new_episode=True)
                 a = np.asarray(a)
-        if cfg.progress_every_s and time.perf_counter() - last_print > cfg.progress_every_s:
-            now = time.perf_counter()
-            sps = (t - steps_at_print) / (now - last_print)
-            eta = (cfg.total_steps - t) / max(sps, 1e-9)
-            _progress(name, f"step {t}/{cfg.total_steps} ({100 * t / cfg.total_steps:.0f}%), {sps:.0f} steps/s, "
-                      f"ETA {_hms(eta)}")
-            last_print, steps_at_print = now, t
-    mans = runs.list_checkpoints(ckpt_dir)
-    if not mans or runs.read_json(mans[-1])["step"] != host["env_steps"]:
-        _save(ckpt_dir, carry, host, env, t0, log)  # the final state (unless the last boundary just saved it)
-    runs.write_status(run_dir, "done")
-    runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0)
-    return log.rows[-1] if log.rows else {}
+        life.progress(t)
+    if not life.saved_at(host["env_steps"]):
+        save()  # the final state (unless the last boundary just saved it)
+    return life.finish()
 
 
-def _log_row(carry, log, host, greedy, eval_env, to_env, obs_fn, cfg, seed, t0, metric_names) -> Carry:
+def _log_row(carry, life: Lifecycle, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names) -> Carry:
     rets, dists = evaluate(eval_env, greedy, carry.agent, cfg.eval_episodes, seed + 7919 * (host["eval_index"] + 1),
                            to_env, obs_fn)
     msum, mcount = jax.device_get((carry.msum, carry.mcount))
     pend = host["pending_returns"]
-    log.append({"env_steps": host["env_steps"], "episodes": host["episodes"],
-                "wall_time": round(time.perf_counter() - t0, 3),
-                "train_return": float(np.mean(pend)) if pend else None,
-                "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                **({"eval_final_distance": float(np.mean(dists))} if dists is not None else {}),
-                **{k: (float(msum[k] / mcount[k]) if mcount[k] > 0 else None) for k in metric_names}})
+    life.append({"env_steps": host["env_steps"], "episodes": host["episodes"],
+                 "wall_time": round(life.elapsed(), 3),
+                 "train_return": float(np.mean(pend)) if pend else None,
+                 "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
+                 **({"eval_final_distance": float(np.mean(dists))} if dists is not None else {}),
+                 **metric_means(msum, mcount, metric_names)})
     host["pending_returns"] = []
     host["eval_index"] += 1
     host["next_eval"] = (host["env_steps"] // cfg.eval_every + 1) * cfg.eval_every
-    return carry._replace(msum=_zeros(metric_names), mcount=_zeros(metric_names))
+    return carry._replace(msum=metric_zeros(metric_names), mcount=metric_zeros(metric_names))
 
 
-def _zeros(names) -> dict:
-    return {k: jnp.zeros((), jnp.float32) for k in names}  # separate buffers: the carry is donated
+def metric_zeros(names) -> dict:
+    """Zero sums / counts of the update metrics ``names`` (separate buffers: the carry is donated)."""
+    return {k: jnp.zeros((), jnp.float32) for k in names}
 
 
-def _save(ckpt_dir: Path, carry: Carry, host: dict, env: gym.Env, t0: float, log: runs.MetricsLog) -> None:
-    """Write a checkpoint; a non-finite agent state is never saved (the last good one stays)."""
-    if not bool(_all_finite(carry.agent)):
-        msg = (f"non-finite agent state at env step {host['env_steps']}; no checkpoint written, "
-               f"the last good checkpoint in {ckpt_dir} is kept")
-        runs.write_status(ckpt_dir.parent, "diverged", msg)
-        raise DivergedError(msg)
-    c = jax.device_get(carry._replace(replay=None))  # the replay's filled rows only, below
-    arrays = {**{f"agent/{k}": v for k, v in runs.flatten_tree(c.agent).items()},
-              **{f"replay/{k}": v for k, v in replay_to_host(carry.replay).items()},
-              "loop/key": np.asarray(c.key), "loop/healthy": np.asarray(c.healthy),
-              **{f"loop/msum/{k}": np.asarray(v) for k, v in c.msum.items()},
-              **{f"loop/mcount/{k}": np.asarray(v) for k, v in c.mcount.items()}}
-    host = {**host, "wall_time": time.perf_counter() - t0}
-    runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays,
-                         {"host": host, "env_rng": env.unwrapped.np_random.bit_generator.state}, metrics=log)
+def metric_means(msum: dict, mcount: dict, names) -> dict:
+    """The metrics row's update-metric means since the last row (``None`` where no finite value came)."""
+    return {k: (float(msum[k] / mcount[k]) if mcount[k] > 0 else None) for k in names}
 
 
-def _restore(template: Carry, arrays: dict) -> Carry:
-    def sub(prefix):
-        return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-
-    agent = runs.unflatten_like(jax.device_get(template.agent), sub("agent/"))
-    return Carry(jax.tree_util.tree_map(jnp.asarray, agent), replay_from_host(template.replay, sub("replay/")),
-                 jnp.asarray(arrays["loop/key"]), jnp.asarray(arrays["loop/healthy"]),
-                 {k: jnp.asarray(v) for k, v in sub("loop/msum/").items()},
-                 {k: jnp.asarray(v) for k, v in sub("loop/mcount/").items()})
-
-
-def _hms(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(s)
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
-
-
-def _progress(name: str, msg: str) -> None:
-    print(f"[{name}] {msg}" if name else msg, file=sys.stderr, flush=True)
+def _restore(template: Carry, ckpt: Checkpoint) -> Carry:
+    return Carry(ckpt.tree("agent/", template.agent), replay_from_host(template.replay, ckpt.sub("replay/")),
+                 ckpt.array("loop/key"), ckpt.array("loop/healthy"),
+                 {k: jnp.asarray(v) for k, v in ckpt.sub("loop/msum/").items()},
+                 {k: jnp.asarray(v) for k, v in ckpt.sub("loop/mcount/").items()})

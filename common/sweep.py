@@ -456,7 +456,7 @@ def has_checkpoint(run_dir: str | os.PathLike) -> bool:
 def resume_flag(run_dir: str | os.PathLike) -> bool:
     """The ``resume`` a cell's ``run_fn`` gets: True where the folder already holds a run (config.json), so
     that a run killed or failed before its first checkpoint starts over in place instead of being refused
-    (``common.loop.open_run`` still checks the config is the same, and a run with a checkpoint continues)."""
+    (``common.lifecycle.open_run`` still checks the config is the same, and a run with a checkpoint continues)."""
     return has_checkpoint(run_dir) or (Path(run_dir) / "config.json").exists()
 
 

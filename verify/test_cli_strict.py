@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pytest
 
+import common.lifecycle
 import common.loop
 import common.sweep
 import common.train
@@ -34,8 +35,7 @@ def no_training(monkeypatch):
     def started(*args, **kwargs):
         raise Started
 
-    for mod in (common.loop, papers.qprop_ipg.loop, papers.naf_icml16.mb_loop):
-        monkeypatch.setattr(mod, "open_run", started)
+    monkeypatch.setattr(common.lifecycle, "open_run", started)  # where every loop opens its run folder
     monkeypatch.setattr(common.sweep, "main", started)
 
 
@@ -147,8 +147,7 @@ def test_run_folder_and_os_errors_are_one_line(cli, tmp_path, capsys, monkeypatc
     def unwritable(*args, **kwargs):
         raise PermissionError(13, "Permission denied", "/runs/x/config.json")
 
-    for mod in (common.loop, papers.qprop_ipg.loop):
-        monkeypatch.setattr(mod, "open_run", unwritable)
+    monkeypatch.setattr(common.lifecycle, "open_run", unwritable)
     line = _error(cli, ["--budget", "smoke"], tmp_path, capsys)
     assert line == "error: cannot write /runs/x/config.json: Permission denied"
 
@@ -166,7 +165,7 @@ def test_tdm_single_run_is_the_fig_5_2_cell(budget, method, tmp_path, monkeypatc
         written.append(runs.read_json_text(runs.json_text(record)))
         raise Started
 
-    monkeypatch.setattr(common.loop, "open_run", capture)
+    monkeypatch.setattr(common.lifecycle, "open_run", capture)
     grid = FIG_5_2.grids[budget]
     assert not grid.task_overrides  # single_run_overrides holds for every task
     cell = next(c for c in grid.cells(FIG_5_2.paper, FIG_5_2.name) if c.method == method and c.seed == 0)

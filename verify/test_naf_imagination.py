@@ -19,7 +19,7 @@ import pytest
 from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, replace
-from common.loop import LoopConfig, _action_map
+from common.loop import LoopConfig, action_map
 from common.tvlg import TVLGConfig
 from papers.naf_icml16 import mb_loop
 from papers.naf_icml16.imagination import (
@@ -67,7 +67,7 @@ def test_true_model_imagination_reproduces_env_step():
     rewards as env.step on the real environment; the reward the fitted models use (TaskOracle.reward at a
     given next state) equals the step's reward; m = 5 rollouts of l = 6 steps fill all m * l slots."""
     env, model_env = tasks.make("reacher", seed=0), tasks.make("reacher", seed=99)
-    to_env = _action_map(env.action_space)
+    to_env = action_map(env.action_space)
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1.2, 1.2, (6, 3)).astype(np.float32)  # some outside the box: clipping must agree too
     states, obs, rewards = _rollout(env, 7, [to_env(a) for a in acts])
@@ -124,7 +124,7 @@ def test_tvlg_imagination_follows_fitted_means():
     t0 = np.array([T - 2, 10, 30, 50, 70, 90])
     starts = np.stack([window[i % 5].states[t] for i, t in enumerate(t0)])
     W = 0.3 * rng.standard_normal((5, 1))
-    to_env = _action_map(env.action_space)
+    to_env = action_map(env.action_space)
     out = imagine(model, oracle, lambda o: np.tanh(o @ W), starts, t0, 4, "ou", 0.3, 0.15, rng, to_env,
                   lambda o: np.asarray(o, np.float32))
     mask = out.mask.reshape(4, 6)
@@ -181,7 +181,7 @@ def test_nn_model_fits_and_imagines_its_predictions():
     model = NNModel(lambda x, a: np.asarray(predict(st.params, st.norm, x, a), np.float64))
     starts = np.stack([window[4].states[t] for t in (0, 20, 40)])
     out = imagine(model, oracle, lambda o: np.zeros((len(o), 1)), starts, np.array([0, 20, 40]), 2, "none", 0.3, 0.15,
-                  np.random.default_rng(0), _action_map(oracle.env.action_space), lambda o: np.asarray(o, np.float32))
+                  np.random.default_rng(0), action_map(oracle.env.action_space), lambda o: np.asarray(o, np.float32))
     assert out.mask.sum() == 6
     pred = np.asarray(predict(st.params, st.norm, oracle.coords(out.states), out.actions_env), np.float64)
     np.testing.assert_allclose(oracle.coords(out.next_states), pred, rtol=1e-5, atol=1e-7)  # float32, batch-shape rounding

@@ -56,9 +56,9 @@ def bad_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 
 
 def loop_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """Opens its folder as the training loops do (``common.loop.open_run``: refuses a folder holding a run
+    """Opens its folder as the training loops do (``common.lifecycle.open_run``: refuses a folder holding a run
     unless ``resume``, and a resumed run with another config), then finishes as :func:`ok_run`."""
-    from common.loop import open_run
+    from common.lifecycle import open_run
 
     with open(run_dir / "calls.txt", "a", encoding="utf-8") as f:
         f.write(f"resume={resume}\n")

@@ -51,7 +51,8 @@ from jax.flatten_util import ravel_pytree
 
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
-from common.loop import Carry, DivergedError, _action_map, _hms, _progress, _zeros, evaluate, open_run, scan_updates
+from common.lifecycle import Lifecycle
+from common.loop import Carry, action_map, evaluate, metric_means, metric_zeros, scan_updates
 from common.replay import replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.naf import NAF
@@ -126,7 +127,7 @@ def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str,
     try:
         published = np.ndarray((n_params,), np.float32, buffer=shm.buf)
         env = tasks.make(c.task, seed=seed)
-        to_env = _action_map(env.action_space)
+        to_env = action_map(env.action_space)
         period = 1.0 / (c.control_hz * c.time_scale)
         seen, rows, next_t = -1, [], time.perf_counter()
         obs, _ = env.reset(seed=seed)
@@ -179,7 +180,7 @@ def _drain(q, replay, add: Callable, pad: int, host: dict):
         host["steps_by_worker"][msg["worker"]] += n
 
 
-def _report_dead(procs: list, host: dict, name: str, run_dir: Path) -> None:
+def _report_dead(procs: list, host: dict, life: Lifecycle) -> None:
     """Record each collector that exited since the last call (``host["dead"]``) in the progress output
     and the run's status; training goes on."""
     for k, p in enumerate(procs):
@@ -188,8 +189,8 @@ def _report_dead(procs: list, host: dict, name: str, run_dir: Path) -> None:
             alive = sum(pp.exitcode is None for pp in procs)
             msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
                    f"training goes on with {alive} collector(s)")
-            _progress(name, msg)
-            runs.write_status(run_dir, "running", msg)
+            life.say(msg)
+            life.fail(msg, state="running")
 
 
 @runs.exclusive
@@ -200,12 +201,11 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
 
     ``on_update(updates, processes)`` is called after every compiled update call (tests use it to kill a
     collector mid-run)."""
-    run_dir = Path(run_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    record = {**(record or {}), "agent": agent_cfg, "async": asdict(cfg), "seed": seed}
-    finished = open_run(run_dir, record, resume, meta)
-    if finished is not None:
-        return finished
+    life = Lifecycle.open(run_dir, {**(record or {}), "agent": agent_cfg, "async": asdict(cfg), "seed": seed}, COLUMNS,
+                          resume=resume, total=cfg.total_updates, meta=meta, name=name, step_column="updates",
+                          progress_every_s=cfg.progress_every_s)
+    if life.finished is not None:
+        return life.finished
     obs_dim, act_dim = _dims(cfg.task)
     agent = NAF(agent_cfg, obs_dim, act_dim)
     greedy = jax.jit(lambda st, o: agent.act(st, o, False)[1])
@@ -217,26 +217,19 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     update = jax.jit(updates, static_argnames=("n",), donate_argnums=0)
     add = jax.jit(replay_add_batch, donate_argnums=0)
     carry = Carry(agent.init(jax.random.PRNGKey(seed)), None, jax.random.PRNGKey(seed + 1), jnp.array(True),
-                  _zeros(METRIC_NAMES), _zeros(METRIC_NAMES))
+                  metric_zeros(METRIC_NAMES), metric_zeros(METRIC_NAMES))
     replay = replay_init(transition_spec(obs_dim, act_dim), cfg.replay_capacity)
     host = {"updates": 0, "env_steps": 0, "episodes": 0, "wall_time": 0.0, "eval_time": 0.0, "restarts": 0,
             "dead": [], "eval_index": 0, "steps_by_worker": [0] * cfg.workers}
-    log = runs.MetricsLog(run_dir / "metrics.csv", COLUMNS)
-    if runs.list_checkpoints(ckpt_dir):
-        arrays, info = runs.latest_checkpoint(ckpt_dir)
-        agent_state = runs.unflatten_like(jax.device_get(carry.agent), {k[6:]: v for k, v in arrays.items()
-                                                                        if k.startswith("agent/")})
-        carry = carry._replace(agent=jax.tree_util.tree_map(jnp.asarray, agent_state), key=jnp.asarray(arrays["key"]))
-        replay = replay_from_host(replay, {k[7:]: v for k, v in arrays.items() if k.startswith("replay/")})
-        host = {**info["host"], "restarts": info["host"]["restarts"] + 1}
-        repaired = log.resume(info.get("metrics_rows"), host["updates"], step_column="updates")
-        if repaired:
-            _progress(name, repaired)
-        _progress(name, f"resumed at update {host['updates']} ({host['env_steps']} env steps)")
+    ckpt = life.restore()
+    if ckpt is not None:
+        carry = carry._replace(agent=ckpt.tree("agent/", carry.agent), key=ckpt.array("key"))
+        replay = replay_from_host(replay, ckpt.sub("replay/"))
+        host = {**ckpt.host, "restarts": ckpt.host["restarts"] + 1}
     flat, _ = ravel_pytree(_policy_tree(carry.agent))
     n_params = int(flat.size)
     eval_env = tasks.make(cfg.task, seed=seed + 1_000_003)
-    to_env = _action_map(eval_env.action_space)
+    to_env = action_map(eval_env.action_space)
     pad = cfg.send_every
 
     ctx = mp.get_context("spawn")
@@ -269,9 +262,9 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
         else:
             os.environ["XLA_FLAGS"] = old_flags
 
-    t0 = time.perf_counter() - host["wall_time"]
+    life.start_clock(host["wall_time"], host["updates"])
     t_train0, u_train0 = None, host["updates"]
-    last_print = last_row_t = time.perf_counter()
+    last_row_t = time.perf_counter()
     last_row = (host["updates"], host["env_steps"])
     next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
     next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -286,30 +279,30 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
         now = time.perf_counter()
         msum, mcount = jax.device_get((carry.msum, carry.mcount))
         du, ds, dt = host["updates"] - last_row[0], host["env_steps"] - last_row[1], max(now - last_row_t, 1e-9)
-        log.append({"updates": host["updates"], "env_steps": host["env_steps"], "episodes": host["episodes"],
-                    "wall_time": round(now - t0, 3), "train_time": round(now - t0 - host["eval_time"], 3),
-                    "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                    "eval_final_distance": float(np.mean(dists)) if dists is not None else None,
-                    **{m: (float(msum[m] / mcount[m]) if mcount[m] > 0 else None) for m in METRIC_NAMES},
-                    "workers_alive": sum(p.exitcode is None for p in procs),
-                    "updates_per_s": round(du / dt, 2), "steps_per_s": round(ds / dt, 2),
-                    "param_version": int(version.value)})
-        carry = carry._replace(msum=_zeros(METRIC_NAMES), mcount=_zeros(METRIC_NAMES))
+        life.append({"updates": host["updates"], "env_steps": host["env_steps"], "episodes": host["episodes"],
+                     "wall_time": round(life.elapsed(), 3), "train_time": round(life.elapsed() - host["eval_time"], 3),
+                     "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
+                     "eval_final_distance": float(np.mean(dists)) if dists is not None else None,
+                     **metric_means(msum, mcount, METRIC_NAMES),
+                     "workers_alive": sum(p.exitcode is None for p in procs),
+                     "updates_per_s": round(du / dt, 2), "steps_per_s": round(ds / dt, 2),
+                     "param_version": int(version.value)})
+        carry = carry._replace(msum=metric_zeros(METRIC_NAMES), mcount=metric_zeros(METRIC_NAMES))
         last_row, last_row_t = (host["updates"], host["env_steps"]), now
         host["eval_index"] += 1
-        _progress(name, f"update {host['updates']}: eval return {log.rows[-1]['eval_return']} "
-                  f"({host['env_steps']} env steps, {log.rows[-1]['workers_alive']} collectors)")
+        life.say(f"update {host['updates']}: eval return {life.rows[-1]['eval_return']} "
+                 f"({host['env_steps']} env steps, {life.rows[-1]['workers_alive']} collectors)")
         return carry
 
     try:
         while host["updates"] < cfg.total_updates:
             replay = _drain(q, replay, add, pad, host)
-            _report_dead(procs, host, name, run_dir)
+            _report_dead(procs, host, life)
             if host["env_steps"] < cfg.learning_starts:
                 if all(p.exitcode is not None for p in procs) and q.empty():
                     msg = (f"every collector died before learning_starts = {cfg.learning_starts} transitions arrived "
                            f"({host['env_steps']}); exit codes {[p.exitcode for p in procs]}")
-                    runs.write_status(run_dir, "failed", msg)
+                    life.fail(msg)
                     raise RuntimeError(msg)
                 time.sleep(0.005)
                 continue
@@ -324,9 +317,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
             carry, healthy = update(carry, replay, n=n)
             host["updates"] += n
             if not bool(healthy):
-                msg = f"non-finite NAF losses at update {host['updates']}; the last good checkpoint in {ckpt_dir} is kept"
-                runs.write_status(run_dir, "diverged", msg)
-                raise DivergedError(msg)
+                life.diverged(f"non-finite NAF losses at update {host['updates']}; the last good checkpoint in "
+                              f"{life.ckpt_dir} is kept")
             if on_update is not None:
                 on_update(host["updates"], procs)
             if host["updates"] % cfg.publish_every < n:
@@ -336,12 +328,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
             if host["updates"] >= next_ckpt:
                 next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-                _save(ckpt_dir, carry, replay, host, t0, log)
-            if cfg.progress_every_s and time.perf_counter() - last_print > cfg.progress_every_s:
-                last_print = time.perf_counter()
-                rate = (host["updates"] - u_train0) / max(last_print - t_train0, 1e-9)
-                _progress(name, f"update {host['updates']}/{cfg.total_updates}, {host['env_steps']} env steps, "
-                          f"{rate:.0f} updates/s, ETA {_hms((cfg.total_updates - host['updates']) / max(rate, 1e-9))}")
+                _save(life, carry, replay, host)
+            life.progress(host["updates"], extra=f"; {host['env_steps']} env steps")
     finally:
         stop.set()
         for p in procs:
@@ -352,22 +340,16 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
         q.close()
         shm.close()
         shm.unlink()
-    mans = runs.list_checkpoints(ckpt_dir)
-    if not mans or runs.read_json(mans[-1])["step"] != host["updates"]:
-        _save(ckpt_dir, carry, replay, host, t0, log)
-    dead = f"collectors that died: {host['dead']}" if host["dead"] else ""
-    runs.write_status(run_dir, "done", dead)
-    runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0, dead_collectors=host["dead"],
-                     steps_by_worker=host["steps_by_worker"])
-    return log.rows[-1] if log.rows else {}
+    if not life.saved_at(host["updates"]):
+        _save(life, carry, replay, host)
+    return life.finish(f"collectors that died: {host['dead']}" if host["dead"] else "", dead_collectors=host["dead"],
+                       steps_by_worker=host["steps_by_worker"])
 
 
-def _save(ckpt_dir: Path, carry: Carry, replay, host: dict, t0: float, log: runs.MetricsLog) -> None:
-    agent = jax.device_get(carry.agent)
-    arrays = {**{f"agent/{k}": v for k, v in runs.flatten_tree(agent).items()},
+def _save(life: Lifecycle, carry: Carry, replay, host: dict) -> None:
+    arrays = {**runs.flatten_tree(jax.device_get(carry.agent), "agent/"),
               **{f"replay/{k}": v for k, v in replay_to_host(replay).items()}, "key": np.asarray(carry.key)}
-    runs.save_checkpoint(ckpt_dir, host["updates"], arrays, {"host": {**host, "wall_time": time.perf_counter() - t0}},
-                         metrics=log, step_path=("host", "updates"))
+    life.save(host["updates"], arrays, host)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -38,7 +38,6 @@ controller, PRNG keys, the host generator and the env's ``np_random``), resume.
 from __future__ import annotations
 
 import functools
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -52,19 +51,8 @@ import numpy as np
 from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
-from common.loop import (
-    BASE_COLUMNS,
-    DivergedError,
-    LoopConfig,
-    _action_map,
-    _hms,
-    _progress,
-    _zeros,
-    evaluate,
-    flat_obs,
-    open_run,
-    scan_batches,
-)
+from common.lifecycle import Checkpoint, Lifecycle
+from common.loop import BASE_COLUMNS, LoopConfig, action_map, evaluate, flat_obs, metric_means, metric_zeros, scan_batches
 from common.noise import KINDS
 from common.replay import replay_add, replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from common.tvlg import TVLGConfig
@@ -246,7 +234,7 @@ def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...]) -> Step
 
 
 def _inverse_action_map(space: gym.spaces.Box) -> Callable[[np.ndarray], np.ndarray]:
-    """Task units -> the agent's [-1, 1] (inverse of ``common.loop._action_map``), clipped to the box."""
+    """Task units -> the agent's [-1, 1] (inverse of ``common.loop.action_map``), clipped to the box."""
     lo, hi = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     return lambda a: np.clip(2.0 * (np.asarray(a, np.float64) - lo) / (hi - lo) - 1.0, -1.0, 1.0).astype(np.float32)
 
@@ -269,19 +257,16 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
     ``run_dir``; returns the last metrics row. ``make_env`` must give a ``common.tasks`` MujocoTask; it is
     called for the training, evaluation and model environments (seeds ``seed``, ``seed + 1_000_003``,
     ``seed + 2_000_003``). ``record`` goes to config.json with ``mb``, ``loop`` and ``seed``."""
-    run_dir = Path(run_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    record = {**record, "mb": asdict(cfg), "loop": asdict(loop), "seed": seed}
-    finished = open_run(run_dir, record, resume, meta)
-    if finished is not None:
-        return finished
-    has_ckpt = bool(runs.list_checkpoints(ckpt_dir))
-
+    life = Lifecycle.open(run_dir, {**record, "mb": asdict(cfg), "loop": asdict(loop), "seed": seed},
+                          [*BASE_COLUMNS, *metric_names, *MB_COLUMNS], resume=resume, total=loop.total_steps,
+                          meta=meta, name=name, progress_every_s=loop.progress_every_s)
+    if life.finished is not None:
+        return life.finished
     env, eval_env, model_env = make_env(seed), make_env(seed + 1_000_003), make_env(seed + 2_000_003)
     if not isinstance(env.action_space, gym.spaces.Box):
         raise ConfigError(f"the loop needs a Box action space, the task has {env.action_space}")
     oracle = TaskOracle(model_env)
-    to_env, from_env = _action_map(env.action_space), _inverse_action_map(env.action_space)
+    to_env, from_env = action_map(env.action_space), _inverse_action_map(env.action_space)
     obs, _ = env.reset(seed=seed)
     obs_dim, act_dim = int(np.prod(obs_fn(obs).shape)), int(np.prod(env.action_space.shape))
     m = cfg.imagination_states or agent.batch_size
@@ -292,7 +277,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
     spec = transition_spec(obs_dim, act_dim)
     carry = MBCarry(agent.init(jax.random.PRNGKey(seed)), replay_init(spec, loop.replay_capacity),
                     replay_init(spec, (cfg.fictional_capacity or loop.replay_capacity) if length > 0 else 1),
-                    jax.random.PRNGKey(seed + 1), jnp.array(True), _zeros(metric_names), _zeros(metric_names))
+                    jax.random.PRNGKey(seed + 1), jnp.array(True), metric_zeros(metric_names), metric_zeros(metric_names))
     nn = nn_state = rmodel = nn_fit = nn_predict = None
     if cfg.model == "nn":
         nn = NNDynamics(oracle.dim, act_dim, cfg.nn_hidden, cfg.nn_lr, cfg.nn_batch)
@@ -307,28 +292,20 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
         explorer = ILQGExplorer(L.task_dynamics(model_env, cfg.fd), cfg.ilqg, cfg.ilqg_c, sigma, cfg.ilqg_replan_every)
     rng = np.random.default_rng(seed + 2)
 
-    columns = [*BASE_COLUMNS, *metric_names, *MB_COLUMNS]
-    log = runs.MetricsLog(run_dir / "metrics.csv", columns)
     host = {"env_steps": 0, "episodes": 0, "pending_returns": [], "wall_time": 0.0, "next_eval": loop.eval_every,
             "next_ckpt": loop.checkpoint_every, "eval_index": 0, "fict_size": 0, "real_updates": 0,
             "fictional_updates": 0, "ilqg_episodes": 0, "model_error": None, "nn_fitted": False}
     mb = {"B": [], "B_old": [], "H": [], "tvlg": None, "kl": None}  # H: the TVLG prior's last real episodes
-    if has_ckpt:
-        arrays, info = runs.latest_checkpoint(ckpt_dir)
-        carry, nn_state, rmodel = _restore(carry, nn_state, rmodel, arrays)
-        mb = _restore_mb(arrays, info)
-        host = info["host"]
-        rng.bit_generator.state = info["mb_rng"]
+    ckpt = life.restore()
+    if ckpt is not None:
+        carry, nn_state, rmodel = _restore(carry, nn_state, rmodel, ckpt)
+        mb = _restore_mb(ckpt)
+        host = ckpt.host
+        rng.bit_generator.state = ckpt.info["mb_rng"]
         env.reset(seed=seed)
-        env.unwrapped.np_random.bit_generator.state = info["env_rng"]
+        env.unwrapped.np_random.bit_generator.state = ckpt.info["env_rng"]
         obs, _ = env.reset()
-        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
-        if repaired:
-            _progress(name, repaired)
-        _progress(name, f"resumed at env step {host['env_steps']} from {runs.list_checkpoints(ckpt_dir)[-1].name}")
-
-    t0 = time.perf_counter() - host["wall_time"]
-    last_print, steps_at_print = time.perf_counter(), host["env_steps"]
+    life.start_clock(host["wall_time"], host["env_steps"])
     greedy_env = lambda o: to_env(np.asarray(fns.greedy(carry.agent, obs_fn(o))))  # noqa: E731  (reads carry at call time)
 
     def model_now():
@@ -376,10 +353,24 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
 
     def check(healthy, a):
         if not bool(healthy) or not np.all(np.isfinite(a)):
-            msg = (f"non-finite values at env step {host['env_steps']} "
-                   f"({'agent state' if not bool(healthy) else 'action'}). The last good checkpoint in {ckpt_dir} is kept.")
-            runs.write_status(run_dir, "diverged", msg)
-            raise DivergedError(msg)
+            life.diverged(f"non-finite values at env step {host['env_steps']} "
+                          f"({'agent state' if not bool(healthy) else 'action'}). The last good checkpoint in "
+                          f"{life.ckpt_dir} is kept.")
+
+    def save():
+        c = jax.device_get(carry._replace(replay=None, fict=None))
+        arrays = {**runs.flatten_tree(c.agent, "agent/"),
+                  **{f"replay/{k}": v for k, v in replay_to_host(carry.replay).items()},
+                  **{f"fict/{k}": v for k, v in replay_to_host(carry.fict).items()},
+                  "loop/key": np.asarray(c.key), "loop/healthy": np.asarray(c.healthy),
+                  **runs.flatten_tree(c.msum, "loop/msum/"), **runs.flatten_tree(c.mcount, "loop/mcount/"),
+                  **_windows_to_arrays(mb)}
+        if nn_state is not None:
+            arrays.update(runs.flatten_tree(jax.device_get(nn_state), "nn/"))
+            arrays.update({f"rmodel/{k}": v for k, v in replay_to_host(rmodel).items()})
+        life.save(host["env_steps"], arrays, host, {"env_rng": env.unwrapped.np_random.bit_generator.state,
+                                                    "mb_rng": rng.bit_generator.state,
+                                                    "windows": {w: len(mb[w]) for w in WINDOWS}}, finite=c.agent)
 
     def end_window():
         """Every n episodes (Algorithm 2 "if B_f is full"): refit the model, the KL step, B_old <- B."""
@@ -452,30 +443,22 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
             a = next_action(ctrl, len(ep.actions), obs)
             check(healthy, a)
         if t >= host["next_eval"] or t == loop.total_steps:
-            carry = _log_row(carry, log, host, fns.greedy, eval_env, to_env, obs_fn, loop, seed, t0, metric_names,
+            carry = _log_row(carry, life, host, fns.greedy, eval_env, to_env, obs_fn, loop, seed, metric_names,
                              int(imagination_on()))
-            _progress(name, f"step {t}: eval return {log.rows[-1]['eval_return']} "
-                      f"(train return {log.rows[-1]['train_return'] or '-'}, R_f {host['fict_size']})")
+            life.say(f"step {t}: eval return {life.rows[-1]['eval_return']} "
+                     f"(train return {life.rows[-1]['train_return'] or '-'}, R_f {host['fict_size']})")
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // loop.checkpoint_every + 1) * loop.checkpoint_every
-                _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0, log)
+                save()
             if t < loop.total_steps:
                 obs, _ = env.reset()
                 ctrl, ep = begin_episode()
                 a = next_action(ctrl, 0, obs)
-        if loop.progress_every_s and time.perf_counter() - last_print > loop.progress_every_s:
-            now = time.perf_counter()
-            sps = (t - steps_at_print) / (now - last_print)
-            _progress(name, f"step {t}/{loop.total_steps} ({100 * t / loop.total_steps:.0f}%), {sps:.0f} steps/s, "
-                      f"ETA {_hms((loop.total_steps - t) / max(sps, 1e-9))}")
-            last_print, steps_at_print = now, t
-    mans = runs.list_checkpoints(ckpt_dir)
-    if not mans or runs.read_json(mans[-1])["step"] != host["env_steps"]:
-        _save(ckpt_dir, carry, nn_state, rmodel, mb, host, env, rng, t0, log)
-    runs.write_status(run_dir, "done")
-    runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0)
-    return log.rows[-1] if log.rows else {}
+        life.progress(t)
+    if not life.saved_at(host["env_steps"]):
+        save()
+    return life.finish()
 
 
 def run_mb(task: str, seed: int, method: str, model: str, agent_overrides: Mapping[str, Any],
@@ -500,28 +483,24 @@ def run_mb(task: str, seed: int, method: str, model: str, agent_overrides: Mappi
 # ----------------------------------------------------------------------------------------------
 
 
-def _log_row(carry, log, host, greedy, eval_env, to_env, obs_fn, loop, seed, t0, metric_names, imag_on) -> MBCarry:
+def _log_row(carry, life: Lifecycle, host, greedy, eval_env, to_env, obs_fn, loop, seed, metric_names,
+             imag_on) -> MBCarry:
     rets, _ = evaluate(eval_env, greedy, carry.agent, loop.eval_episodes, seed + 7919 * (host["eval_index"] + 1),
                        to_env, obs_fn)
     msum, mcount = jax.device_get((carry.msum, carry.mcount))
     pend = host["pending_returns"]
-    log.append({"env_steps": host["env_steps"], "episodes": host["episodes"],
-                "wall_time": round(time.perf_counter() - t0, 3),
-                "train_return": float(np.mean(pend)) if pend else None,
-                "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                **{k: (float(msum[k] / mcount[k]) if mcount[k] > 0 else None) for k in metric_names},
-                "fictional_size": host["fict_size"], "real_updates": host["real_updates"],
-                "fictional_updates": host["fictional_updates"], "imagination_on": imag_on,
-                "ilqg_episodes": host["ilqg_episodes"], "model_error": host["model_error"]})
+    life.append({"env_steps": host["env_steps"], "episodes": host["episodes"],
+                 "wall_time": round(life.elapsed(), 3),
+                 "train_return": float(np.mean(pend)) if pend else None,
+                 "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
+                 **metric_means(msum, mcount, metric_names),
+                 "fictional_size": host["fict_size"], "real_updates": host["real_updates"],
+                 "fictional_updates": host["fictional_updates"], "imagination_on": imag_on,
+                 "ilqg_episodes": host["ilqg_episodes"], "model_error": host["model_error"]})
     host["pending_returns"] = []
     host["eval_index"] += 1
     host["next_eval"] = (host["env_steps"] // loop.eval_every + 1) * loop.eval_every
-    return carry._replace(msum=_zeros(metric_names), mcount=_zeros(metric_names))
-
-
-def _all_finite(tree) -> bool:
-    return all(bool(np.all(np.isfinite(x))) for x in jax.tree_util.tree_leaves(jax.device_get(tree))
-               if np.issubdtype(np.asarray(x).dtype, np.floating))
+    return carry._replace(msum=metric_zeros(metric_names), mcount=metric_zeros(metric_names))
 
 
 def _windows_to_arrays(mb: dict) -> dict:
@@ -537,53 +516,24 @@ def _windows_to_arrays(mb: dict) -> dict:
     return out
 
 
-def _save(ckpt_dir: Path, carry: MBCarry, nn_state, rmodel, mb: dict, host: dict, env, rng, t0: float,
-          log: runs.MetricsLog) -> None:
-    """Write a checkpoint; a non-finite agent state is never saved (the last good one stays)."""
-    if not _all_finite(carry.agent):
-        msg = f"non-finite agent state at env step {host['env_steps']}; no checkpoint written, the last good one is kept"
-        runs.write_status(ckpt_dir.parent, "diverged", msg)
-        raise DivergedError(msg)
-    c = jax.device_get(carry._replace(replay=None, fict=None))
-    arrays = {**{f"agent/{k}": v for k, v in runs.flatten_tree(c.agent).items()},
-              **{f"replay/{k}": v for k, v in replay_to_host(carry.replay).items()},
-              **{f"fict/{k}": v for k, v in replay_to_host(carry.fict).items()},
-              "loop/key": np.asarray(c.key), "loop/healthy": np.asarray(c.healthy),
-              **{f"loop/msum/{k}": np.asarray(v) for k, v in c.msum.items()},
-              **{f"loop/mcount/{k}": np.asarray(v) for k, v in c.mcount.items()},
-              **_windows_to_arrays(mb)}
+def _restore(template: MBCarry, nn_state, rmodel, ckpt: Checkpoint):
+    carry = MBCarry(ckpt.tree("agent/", template.agent), replay_from_host(template.replay, ckpt.sub("replay/")),
+                    replay_from_host(template.fict, ckpt.sub("fict/")), ckpt.array("loop/key"),
+                    ckpt.array("loop/healthy"),
+                    {k: jnp.asarray(v) for k, v in ckpt.sub("loop/msum/").items()},
+                    {k: jnp.asarray(v) for k, v in ckpt.sub("loop/mcount/").items()})
     if nn_state is not None:
-        arrays.update({f"nn/{k}": v for k, v in runs.flatten_tree(jax.device_get(nn_state)).items()})
-        arrays.update({f"rmodel/{k}": v for k, v in replay_to_host(rmodel).items()})
-    info = {"host": {**host, "wall_time": time.perf_counter() - t0},
-            "env_rng": env.unwrapped.np_random.bit_generator.state, "mb_rng": rng.bit_generator.state,
-            "windows": {w: len(mb[w]) for w in WINDOWS}}
-    runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays, info, metrics=log)
-
-
-def _sub(arrays: dict, prefix: str) -> dict:
-    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-
-
-def _restore(template: MBCarry, nn_state, rmodel, arrays: dict):
-    agent = runs.unflatten_like(jax.device_get(template.agent), _sub(arrays, "agent/"))
-    carry = MBCarry(jax.tree_util.tree_map(jnp.asarray, agent), replay_from_host(template.replay, _sub(arrays, "replay/")),
-                    replay_from_host(template.fict, _sub(arrays, "fict/")), jnp.asarray(arrays["loop/key"]),
-                    jnp.asarray(arrays["loop/healthy"]),
-                    {k: jnp.asarray(v) for k, v in _sub(arrays, "loop/msum/").items()},
-                    {k: jnp.asarray(v) for k, v in _sub(arrays, "loop/mcount/").items()})
-    if nn_state is not None:
-        nn_state = jax.tree_util.tree_map(jnp.asarray, runs.unflatten_like(jax.device_get(nn_state), _sub(arrays, "nn/")))
-        rmodel = replay_from_host(rmodel, _sub(arrays, "rmodel/"))
+        nn_state = ckpt.tree("nn/", nn_state)
+        rmodel = replay_from_host(rmodel, ckpt.sub("rmodel/"))
     return carry, nn_state, rmodel
 
 
-def _restore_mb(arrays: dict, info: dict) -> dict:
+def _restore_mb(ckpt: Checkpoint) -> dict:
+    arrays, windows = ckpt.arrays, ckpt.info["windows"]
     mb = {w: [Episode(arrays[f"mb/{w}/{i:04d}/states"], arrays[f"mb/{w}/{i:04d}/actions"])
-              for i in range(info["windows"].get(w, 0))] for w in WINDOWS}
-    tv = _sub(arrays, "mb/tvlg/")
+              for i in range(windows.get(w, 0))] for w in WINDOWS}
+    tv = ckpt.sub("mb/tvlg/")
     mb["tvlg"] = TVLGModel(L.LinearDynamics(**tv)) if tv else None
-    kl = _sub(arrays, "mb/kl/")
+    kl = ckpt.sub("mb/kl/")
     mb["kl"] = L.Controller(**kl) if kl else None
     return mb
-

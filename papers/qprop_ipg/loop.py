@@ -26,7 +26,8 @@ import numpy as np
 
 from common import runs, tasks
 from common.config import hp, validate
-from common.loop import DivergedError, _action_map, _hms, _progress, evaluate, flat_obs, open_run
+from common.lifecycle import Lifecycle
+from common.loop import action_map, evaluate, flat_obs
 from common.replay import Replay, replay_from_host, replay_init, replay_to_host, transition_spec
 from papers.qprop_ipg import ipg, trpo
 from papers.qprop_ipg.hparams import IPGConfig
@@ -144,14 +145,13 @@ def make_fns(cfg: IPGConfig):
 def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Path, seed: int, record: dict,
             resume: bool = False, name: str = "", meta: dict | None = None) -> dict:
     """Train the IPG-family member ``cfg`` on ``task`` into ``run_dir``; returns the last metrics row."""
-    run_dir = Path(run_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    record = {**record, "task": task, "ipg": asdict(cfg), "loop": asdict(loop), "seed": seed}
-    done = open_run(run_dir, record, resume, meta)
-    if done is not None:
-        return done
+    life = Lifecycle.open(run_dir, {**record, "task": task, "ipg": asdict(cfg), "loop": asdict(loop), "seed": seed},
+                          [*COLUMNS, *METRICS], resume=resume, total=loop.total_steps, meta=meta, name=name,
+                          progress_every_s=loop.progress_every_s)
+    if life.finished is not None:
+        return life.finished
     env, eval_env = tasks.make(task, seed=seed), tasks.make(task, seed=seed + 1_000_003)
-    to_env = _action_map(env.action_space)
+    to_env = action_map(env.action_space)
     obs_dim = flat_obs(env.reset(seed=seed)[0]).shape[0]
     act_dim = int(np.prod(env.action_space.shape))
     pad = cfg.batch_size + env.unwrapped.horizon - 1  # whole episodes: at most one horizon past batch_size
@@ -163,36 +163,25 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
     rng = np.random.default_rng(seed + 17)
     host: dict[str, Any] = {"env_steps": 0, "iterations": 0, "paths": 0, "wall_time": 0.0, "pending_returns": [],
                             "pending": {k: [] for k in METRICS}}
-    log = runs.MetricsLog(run_dir / "metrics.csv", [*COLUMNS, *METRICS])
-    if runs.list_checkpoints(ckpt_dir):
-        arrays, info = runs.latest_checkpoint(ckpt_dir)
-        sub = lambda p: {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}  # noqa: E731
-        tmpl = jax.device_get(state._replace(key=None))
-        st = runs.unflatten_like(tmpl, sub("state/"))
-        state = State(jax.tree_util.tree_map(jnp.asarray, st.policy), jax.tree_util.tree_map(jnp.asarray, st.critic),
-                      jnp.asarray(arrays["key"]))
-        replay = replay_from_host(replay, sub("replay/"))
-        w = arrays["baseline_w"]
-        rng.bit_generator.state = info["rng"]
-        env.unwrapped.np_random.bit_generator.state = info["env_rng"]
-        host = info["host"]
+    ckpt = life.restore()
+    if ckpt is not None:
+        st = ckpt.tree("state/", state._replace(key=None))
+        state = State(st.policy, st.critic, ckpt.array("key"))
+        replay = replay_from_host(replay, ckpt.sub("replay/"))
+        w = ckpt.arrays["baseline_w"]
+        rng.bit_generator.state = ckpt.info["rng"]
+        env.unwrapped.np_random.bit_generator.state = ckpt.info["env_rng"]
+        host = ckpt.host
         host["pending"] = {k: host["pending"].get(k, []) for k in METRICS}  # a checkpoint from before a metric existed
-        repaired = log.resume(info.get("metrics_rows"), host["env_steps"])
-        if repaired:
-            _progress(name, repaired)
-        _progress(name, f"resumed at env step {host['env_steps']} (iteration {host['iterations']})")
     store_j, fit_j, update_j = make_fns(cfg)
-    t0 = time.perf_counter() - host["wall_time"]
-    last_print = time.perf_counter()
+    life.start_clock(host["wall_time"], host["env_steps"])
 
     def save():
-        st = jax.device_get(state._replace(key=None))
-        arrays = {**{f"state/{k}": v for k, v in runs.flatten_tree(st).items()},
+        arrays = {**runs.flatten_tree(jax.device_get(state._replace(key=None)), "state/"),
                   **{f"replay/{k}": v for k, v in replay_to_host(replay).items()},
                   "key": np.asarray(state.key), "baseline_w": np.asarray(w)}
-        runs.save_checkpoint(ckpt_dir, host["env_steps"], arrays,
-                             {"host": {**host, "wall_time": time.perf_counter() - t0}, "rng": rng.bit_generator.state,
-                              "env_rng": env.unwrapped.np_random.bit_generator.state}, metrics=log)
+        life.save(host["env_steps"], arrays, host,
+                  {"rng": rng.bit_generator.state, "env_rng": env.unwrapped.np_random.bit_generator.state})
 
     while host["env_steps"] < loop.total_steps:
         ts = time.perf_counter()
@@ -217,10 +206,8 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
         te = time.perf_counter()
         m.update(critic_loss=closs, sample_s=tc - ts, critic_s=tp - tc, policy_s=te - tp)
         if not all(np.isfinite(v) for k, v in m.items() if k != "critic_loss") or (ready and not np.isfinite(closs)):
-            msg = (f"non-finite values at iteration {host['iterations'] + 1} ({m}); "
-                   f"the last good checkpoint in {ckpt_dir} is kept")
-            runs.write_status(run_dir, "diverged", msg)
-            raise DivergedError(msg)
+            life.diverged(f"non-finite values at iteration {host['iterations'] + 1} ({m}); "
+                          f"the last good checkpoint in {life.ckpt_dir} is kept")
         host["env_steps"] += n
         host["iterations"] += 1
         host["paths"] += len(paths)
@@ -232,26 +219,20 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
             params = _np_params(state.policy)[0]
             rets, _ = evaluate(eval_env, lambda p, o: np_mean(p, o), params, loop.eval_episodes,
                                seed + 7919 * host["iterations"], to_env, flat_obs)
-            log.append({"env_steps": host["env_steps"], "episodes": host["env_steps"] / EPISODE_UNIT,
-                        "iterations": host["iterations"], "paths": host["paths"],
-                        "wall_time": round(time.perf_counter() - t0, 3),
-                        "train_return": float(np.mean(host["pending_returns"])),
-                        "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                        **{k: (float(np.nanmean(v)) if np.any(np.isfinite(v)) else None)
-                           for k, v in host["pending"].items()}})
+            life.append({"env_steps": host["env_steps"], "episodes": host["env_steps"] / EPISODE_UNIT,
+                         "iterations": host["iterations"], "paths": host["paths"],
+                         "wall_time": round(life.elapsed(), 3),
+                         "train_return": float(np.mean(host["pending_returns"])),
+                         "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
+                         **{k: (float(np.nanmean(v)) if np.any(np.isfinite(v)) else None)
+                            for k, v in host["pending"].items()}})
             host["pending_returns"], host["pending"] = [], {k: [] for k in METRICS}
         if host["iterations"] % loop.checkpoint_every == 0 or last:
             save()
-        if loop.progress_every_s and (time.perf_counter() - last_print > loop.progress_every_s or last):
-            el = time.perf_counter() - t0
-            sps = host["env_steps"] / max(el, 1e-9)
-            row = log.rows[-1] if log.rows else {}
-            _progress(name, f"iter {host['iterations']} step {host['env_steps']}/{loop.total_steps}: "
-                      f"train return {np.mean([p['reward'].sum() for p in paths]):.1f}, last eval "
-                      f"{row.get('eval_return', '-')}, kl {m['kl']:.4f}, {te - ts:.1f} s/iter "
-                      f"(sample {m['sample_s']:.1f}, critic {m['critic_s']:.1f}, policy {m['policy_s']:.1f}), "
-                      f"ETA {_hms((loop.total_steps - host['env_steps']) / max(sps, 1e-9))}")
-            last_print = time.perf_counter()
-    runs.write_status(run_dir, "done")
-    runs.finish_meta(run_dir, wall_time_s=time.perf_counter() - t0)
-    return log.rows[-1] if log.rows else {}
+        row = life.rows[-1] if life.rows else {}
+        life.progress(host["env_steps"], force=last,
+                      extra=f"; iteration {host['iterations']}: train return "
+                      f"{np.mean([p['reward'].sum() for p in paths]):.1f}, last eval {row.get('eval_return', '-')}, "
+                      f"kl {m['kl']:.4f}, {te - ts:.1f} s/iteration (sample {m['sample_s']:.1f}, critic "
+                      f"{m['critic_s']:.1f}, policy {m['policy_s']:.1f})")
+    return life.finish()

@@ -42,7 +42,7 @@ from scipy import stats
 
 from common import runs
 from common.config import ConfigError
-from common.loop import _action_map
+from common.loop import action_map
 from common.replay import Replay
 from papers.tdm_iclr18 import goals
 from papers.tdm_iclr18.evaluate import load_tdm_checkpoint
@@ -144,7 +144,7 @@ def rank(run_dir: str, step: int | None, episodes: int = 5, candidates: int = 12
     greedy = jax.jit(lambda x: agent.act(state, x, False)[1])
     dist = goals.task_distance(task)
     env = goals.make_env(task, seed0)
-    to_env = _action_map(env.action_space)
+    to_env = action_map(env.action_space)
     rho, d_arg, d_mean, d_best, d_goal, d_pred = [], [], [], [], [], []
     for ep in range(episodes):
         ob, _ = env.reset(seed=seed0 + ep)
@@ -194,7 +194,7 @@ def acting(run_dir: str, step: int | None, episodes: int = 10, candidates: int =
                 raise
             greedy = jax.jit(lambda x, agent=agent, state=state: agent.act(state, x, False)[1])
             env = goals.make_env(task, seed0)
-            to_env = _action_map(env.action_space)
+            to_env = action_map(env.action_space)
             d, sat = [], []
             for ep in range(episodes):
                 ob, _ = env.reset(seed=seed0 + ep)

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from common import runs
-from common.loop import _action_map, evaluate
+from common.loop import action_map, evaluate
 from papers.tdm_iclr18 import experiments, goals
 
 
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                 agent, state, task = load_tdm(args.run_dir, ext, n or None)
                 greedy = jax.jit(lambda st, x, agent=agent: agent.act(st, x, False)[1])
                 env = goals.make_env(task, args.seed0)
-                _, d = evaluate(env, greedy, state, args.episodes, args.seed0, _action_map(env.action_space),
+                _, d = evaluate(env, greedy, state, args.episodes, args.seed0, action_map(env.action_space),
                                 goals.flat_obs_t)
                 print(f"{task} {agent.plan.kind} ({ext}, {agent.tdm.goal_candidates} candidates): final distance "
                       f"{d.mean():.4f} ± {d.std():.4f} over {args.episodes} episodes")
