@@ -21,6 +21,12 @@ statistics are Polyak-averaged with their weights.
 
 Defaults are the DDPG paper's (supplementary 7); per-chapter presets in :data:`PRESETS` carry
 what each chapter of the thesis changed, cited beside each value.
+
+The learner is pure functions of a config and a :class:`DDPGState`: the networks (:func:`policy`,
+:func:`q`), the losses (:func:`critic_loss`, :func:`actor_loss`), :func:`init_state`,
+:func:`update_step` (which takes the two losses as arguments) and :func:`act`. :class:`DDPG`
+binds them to a config as an agent of :mod:`common.loop`; TDM and HER (``papers/tdm_iclr18``)
+are other agents that pass their own losses, samplers and action rules to the same functions.
 """
 
 from __future__ import annotations
@@ -137,13 +143,177 @@ def _decay_mask(params):
     return jax.tree_util.tree_map_with_path(lambda p, _: p[-1].key == "w", params)
 
 
+# Computed on every update (actor_loss is NaN on the steps policy_delay skips): the loop's NaN guard.
+HEALTH_METRICS = ("critic_loss", "q_mean")
+
+
+# ---------------------------------------------------------------------------------------------- networks
+def policy_bn(cfg: DDPGConfig, actor, stats, obs, train: bool):
+    """``(mu(s), new running stats)``, mu in [-1, 1]^act_dim (tanh output, supp. 7); ``train``: batch statistics."""
+    bn = [layer["bn"] for layer in actor if "bn" in layer]
+    return mlp_bn_apply(actor, obs, bn, stats, train=train, decay=cfg.bn_decay,
+                        activation=ACTIVATIONS[cfg.actor_activation], out_activation=jnp.tanh)
+
+
+def q_bn(cfg: DDPGConfig, critic, stats, obs, action, train: bool):
+    """``(Q(s, a), new running stats)``; ``train``: batch statistics."""
+    bn = [layer["bn"] for layer in critic if "bn" in layer]
+    q, new = mlp_bn_apply(critic, obs, bn, stats, train=train, decay=cfg.bn_decay, extra=action,
+                          extra_at=cfg.critic_action_layer)
+    return q[..., 0], new
+
+
+def policy(cfg: DDPGConfig, actor, obs, stats=()):
+    """mu(s) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
+    return policy_bn(cfg, actor, stats, obs, train=False)[0]
+
+
+def q(cfg: DDPGConfig, critic, obs, action, stats=()):
+    """Q(s, a) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
+    return q_bn(cfg, critic, stats, obs, action, train=False)[0]
+
+
+# ---------------------------------------------------------------------------------------------- losses
+def critic_loss(cfg: DDPGConfig, critic, actor_target, critic_target, batch, critic_stats=(), actor_target_stats=(),
+                critic_target_stats=()):
+    """Eq. 2.28-2.29 with mu' the target policy; terminal mask on real terminations only.
+
+    Returns ``(loss, (Q(s, a), the critic's new running stats))``. With batch norm, Q(s, a) uses
+    batch statistics (train mode), the targets mu'(s') and Q'(s', .) their running ones.
+    """
+    next_a = policy(cfg, actor_target, batch["next_obs"], actor_target_stats)
+    q_next = q(cfg, critic_target, batch["next_obs"], next_a, critic_target_stats)
+    y = cfg.reward_scale * batch["reward"] + cfg.gamma * (1.0 - batch["terminated"]) * q_next
+    q_sa, critic_stats = q_bn(cfg, critic, critic_stats, batch["obs"], batch["action"], train=True)
+    return jnp.mean((q_sa - jax.lax.stop_gradient(y)) ** 2), (q_sa, critic_stats)
+
+
+def actor_loss(cfg: DDPGConfig, actor, critic, batch, actor_stats=(), critic_stats=()):
+    """Eq. 2.30 for a deterministic policy: -mean Q(s, mu(s)); returns ``(loss, the actor's new running stats)``.
+
+    With batch norm mu(s) uses batch statistics (train mode) and Q its running ones (eval mode,
+    so the critic's statistics move only in the critic loss), as rllab's DDPG (the base of the
+    author's rllab++) evaluates ``qf.get_qval_sym(obs, policy.get_action_sym(obs), deterministic=True)``.
+    Q's normalized layers see the state only, so either mode leaves dQ/da per-sample.
+    """
+    a, actor_stats = policy_bn(cfg, actor, actor_stats, batch["obs"], train=True)
+    return -jnp.mean(q(cfg, critic, batch["obs"], a, critic_stats)), actor_stats
+
+
+# ---------------------------------------------------------------------------------------------- learner
+def optimizers(cfg: DDPGConfig):
+    """``(actor's, critic's)`` Adam; the critic's with coupled L2 weight decay on weights (not biases)."""
+    critic = optax.adam(cfg.critic_lr)
+    if cfg.critic_weight_decay > 0:  # coupled L2 (added to the gradient), as in the DDPG paper
+        critic = optax.chain(optax.add_decayed_weights(cfg.critic_weight_decay, mask=_decay_mask), critic)
+    return optax.adam(cfg.actor_lr), critic
+
+
+def init_state(key: jax.Array, cfg: DDPGConfig, obs_dim: int, act_dim: int, critic_out_dim: int = 1) -> DDPGState:
+    """Networks mu (obs_dim -> act_dim) and Q (obs_dim + act_dim -> ``critic_out_dim``: 1 for DDPG, TDM's f has
+    one output per goal component), their copies as targets, optimizer and noise states."""
+    ka, kc, kn = jax.random.split(key, 3)
+    actor = mlp_init(ka, obs_dim, cfg.actor_hidden, act_dim, final_init=cfg.final_init)
+    critic = mlp_init(kc, obs_dim, cfg.critic_hidden, critic_out_dim, final_init=cfg.final_init,
+                      extra_dim=act_dim, extra_at=cfg.critic_action_layer)
+    # Normalized inputs: every layer of mu; Q's layers up to the action's (state part).
+    dims = ([obs_dim, *cfg.actor_hidden], [obs_dim, *cfg.critic_hidden][:cfg.critic_action_layer + 1])
+    (abn, astats), (cbn, cstats) = (bn_init(d) for d in (dims if cfg.batch_norm else ([], [])))
+    actor = [{**layer, "bn": abn[i]} if i < len(abn) else layer for i, layer in enumerate(actor)]
+    critic = [{**layer, "bn": cbn[i]} if i < len(cbn) else layer for i, layer in enumerate(critic)]
+    aopt, copt = optimizers(cfg)
+    copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (targets must not alias: buffers are donated)
+    return DDPGState(actor, critic, copy(actor), copy(critic), astats, cstats, copy(astats), copy(cstats),
+                     aopt.init(actor), copt.init(critic), noise_init(kn, act_dim), jnp.zeros((), jnp.int32))
+
+
+def update_step(cfg: DDPGConfig, state: DDPGState, batch: dict, *, critic_loss, actor_loss) -> tuple[DDPGState, dict]:
+    """One critic step, then (every ``policy_delay`` steps) one actor step and target updates.
+
+    ``critic_loss(critic, actor_target, critic_target, batch, critic_stats, actor_target_stats,
+    critic_target_stats) -> (loss, (Q(s, a), critic_stats))`` and ``actor_loss(actor, critic, batch,
+    actor_stats, critic_stats) -> (loss, actor_stats)`` are this module's (cfg bound) or a
+    learner's own (TDM's Eq. 5.5 critic, HER's penalized actor).
+    """
+    aopt, copt = optimizers(cfg)
+    (closs, (q_sa, critic_stats)), cg = jax.value_and_grad(critic_loss, has_aux=True)(
+        state.critic, state.actor_target, state.critic_target, batch, state.critic_stats,
+        state.actor_target_stats, state.critic_target_stats)
+    cupd, copt_state = copt.update(cg, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, cupd)
+
+    def actor_step(_):
+        (aloss, actor_stats), ag = jax.value_and_grad(actor_loss, has_aux=True)(
+            state.actor, state.critic if cfg.actor_first else critic, batch, state.actor_stats,
+            state.critic_stats if cfg.actor_first else critic_stats)
+        aupd, aopt_state = aopt.update(ag, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, aupd)
+        return (actor, aopt_state, actor_stats, soft_update(state.actor_target, actor, cfg.tau),
+                soft_update(state.critic_target, critic, cfg.tau),
+                soft_update(state.actor_target_stats, actor_stats, cfg.tau),
+                soft_update(state.critic_target_stats, critic_stats, cfg.tau), aloss)
+
+    def skip(_):
+        return (state.actor, state.actor_opt, state.actor_stats, state.actor_target, state.critic_target,
+                state.actor_target_stats, state.critic_target_stats, jnp.float32(jnp.nan))
+
+    if cfg.policy_delay == 1:
+        actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = actor_step(None)
+    else:
+        actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = jax.lax.cond(
+            state.step % cfg.policy_delay == 0, actor_step, skip, None)
+    every = cfg.target_every or cfg.updates_per_step
+    if every > 1:  # keep the old targets except after update number j * every
+        at, ct, ats, cts = jax.lax.cond(
+            (state.step + 1) % every == 0, lambda _: (at, ct, ats, cts),
+            lambda _: (state.actor_target, state.critic_target, state.actor_target_stats,
+                       state.critic_target_stats), None)
+    new = DDPGState(actor, critic, at, ct, actor_stats, critic_stats, ats, cts, aopt_state, copt_state,
+                    state.noise, state.step + 1)
+    return new, {"critic_loss": closs, "actor_loss": aloss, "q_mean": jnp.mean(q_sa)}
+
+
+def episode_start(state: DDPGState) -> DDPGState:
+    """Reset the exploration noise (OU restarts at 0) at an episode's first step."""
+    return state._replace(noise=noise_reset(state.noise))
+
+
+def add_noise(cfg: DDPGConfig, state: DDPGState, a: jax.Array) -> tuple[DDPGState, jax.Array]:
+    """``a`` plus one step of exploration noise, clipped to the action box [-1, 1]."""
+    noise, eps = noise_step(state.noise, cfg.noise, cfg.noise_sigma, cfg.noise_theta)
+    return state._replace(noise=noise), jnp.clip(a + eps, -1.0, 1.0)
+
+
+def act(cfg: DDPGConfig, state: DDPGState, obs: jax.Array, explore: bool) -> tuple[DDPGState, jax.Array]:
+    """mu(s) plus exploration noise (clipped to the action box) if ``explore``."""
+    a = policy(cfg, state.actor, obs, state.actor_stats)  # eval mode: works on one observation
+    return add_noise(cfg, state, a) if explore else (state, a)
+
+
+def update_flops(cfg: DDPGConfig, obs_dim: int, act_dim: int, critic_out_dim: int = 1) -> int:
+    """Matmul FLOPs of one :func:`update_step`, in units of forward passes F: a trained net's forward +
+    backward is 3F (activation and weight gradients), an input-gradient-only backward is 1F.
+    Batch norm adds no matmuls (its elementwise work is not counted).
+    `make bench` prints the ratio of XLA's own count of the compiled update to this."""
+    B = cfg.batch_size
+    actor = mlp_flops(obs_dim, cfg.actor_hidden, act_dim, B)
+    critic = mlp_flops(obs_dim, cfg.critic_hidden, critic_out_dim, B, act_dim, cfg.critic_action_layer)
+    crit_step = actor + critic + 3 * critic  # target mu', target Q', Q fwd+bwd
+    act_step = 3 * actor + 2 * critic  # mu fwd+bwd, Q fwd + input-gradient bwd (no weight grads)
+    return int(crit_step + act_step / cfg.policy_delay)
+
+
+# ---------------------------------------------------------------------------------------------- the agent
 @dataclass(frozen=True)
 class DDPG:
-    """DDPG learner: pure functions closed over a static config (hashable, safe as a jit static)."""
+    """The DDPG agent of :mod:`common.loop`: this module's functions with a static config bound (hashable,
+    safe as a jit static)."""
 
     cfg: DDPGConfig
     obs_dim: int
     act_dim: int
+
+    health_metrics = HEALTH_METRICS
 
     @property
     def batch_size(self) -> int:
@@ -153,152 +323,36 @@ class DDPG:
     def updates_per_step(self) -> int:
         return self.cfg.updates_per_step
 
-    # Outputs of the critic network: 1 (Q); TDM's f(s, a, g, tau) has one per goal component.
-    critic_out_dim = 1
-
-    # Computed on every update (actor_loss is NaN on the steps policy_delay skips): the loop's NaN guard.
-    health_metrics = ("critic_loss", "q_mean")
-
-    def _opts(self):
-        c = self.cfg
-        critic = optax.adam(c.critic_lr)
-        if c.critic_weight_decay > 0:  # coupled L2 (added to the gradient), as in the DDPG paper
-            critic = optax.chain(optax.add_decayed_weights(c.critic_weight_decay, mask=_decay_mask), critic)
-        return optax.adam(c.actor_lr), critic
-
-    def _bn_dims(self) -> tuple[list[int], list[int]]:
-        """Sizes of the normalized inputs: every layer of mu; Q's layers up to the action's (state part)."""
-        c = self.cfg
-        if not c.batch_norm:
-            return [], []
-        return [self.obs_dim, *c.actor_hidden], [self.obs_dim, *c.critic_hidden][:c.critic_action_layer + 1]
-
     def init(self, key: jax.Array) -> DDPGState:
-        c = self.cfg
-        ka, kc, kn = jax.random.split(key, 3)
-        actor = mlp_init(ka, self.obs_dim, c.actor_hidden, self.act_dim, final_init=c.final_init)
-        critic = mlp_init(kc, self.obs_dim, c.critic_hidden, self.critic_out_dim, final_init=c.final_init,
-                          extra_dim=self.act_dim, extra_at=c.critic_action_layer)
-        (abn, astats), (cbn, cstats) = (bn_init(d) for d in self._bn_dims())
-        actor = [{**layer, "bn": abn[i]} if i < len(abn) else layer for i, layer in enumerate(actor)]
-        critic = [{**layer, "bn": cbn[i]} if i < len(cbn) else layer for i, layer in enumerate(critic)]
-        aopt, copt = self._opts()
-        copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (targets must not alias: buffers are donated)
-        return DDPGState(actor, critic, copy(actor), copy(critic), astats, cstats, copy(astats), copy(cstats),
-                         aopt.init(actor), copt.init(critic), noise_init(kn, self.act_dim), jnp.zeros((), jnp.int32))
+        return init_state(key, self.cfg, self.obs_dim, self.act_dim)
 
-    # ------------------------------------------------------------------ networks
-    def policy_bn(self, actor, stats, obs, train: bool):
-        """``(mu(s), new running stats)``, mu in [-1, 1]^act_dim (tanh output, supp. 7); ``train``: batch statistics."""
-        bn = [layer["bn"] for layer in actor if "bn" in layer]
-        return mlp_bn_apply(actor, obs, bn, stats, train=train, decay=self.cfg.bn_decay,
-                            activation=ACTIVATIONS[self.cfg.actor_activation], out_activation=jnp.tanh)
-
-    def q_bn(self, critic, stats, obs, action, train: bool):
-        """``(Q(s, a), new running stats)``; ``train``: batch statistics."""
-        bn = [layer["bn"] for layer in critic if "bn" in layer]
-        q, new = mlp_bn_apply(critic, obs, bn, stats, train=train, decay=self.cfg.bn_decay, extra=action,
-                              extra_at=self.cfg.critic_action_layer)
-        return q[..., 0], new
-
+    # The pure functions above with this config bound.
     def policy(self, actor, obs, stats=()):
-        """mu(s) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
-        return self.policy_bn(actor, stats, obs, train=False)[0]
+        return policy(self.cfg, actor, obs, stats)
 
     def q(self, critic, obs, action, stats=()):
-        """Q(s, a) in eval mode (running batch-norm statistics ``stats``; none without batch norm)."""
-        return self.q_bn(critic, stats, obs, action, train=False)[0]
+        return q(self.cfg, critic, obs, action, stats)
 
-    # ------------------------------------------------------------------ acting
+    def critic_loss(self, *args):
+        return critic_loss(self.cfg, *args)
+
+    def actor_loss(self, *args):
+        return actor_loss(self.cfg, *args)
+
+    def _opts(self):
+        return optimizers(self.cfg)
+
     def episode_start(self, state: DDPGState) -> DDPGState:
-        return state._replace(noise=noise_reset(state.noise))
+        return episode_start(state)
 
     def act(self, state: DDPGState, obs: jax.Array, explore: bool) -> tuple[DDPGState, jax.Array]:
-        """mu(s) plus exploration noise (clipped to the action box) if ``explore``."""
-        a = self.policy(state.actor, obs, state.actor_stats)  # eval mode: works on one observation
-        if not explore:
-            return state, a
-        noise, eps = noise_step(state.noise, self.cfg.noise, self.cfg.noise_sigma, self.cfg.noise_theta)
-        return state._replace(noise=noise), jnp.clip(a + eps, -1.0, 1.0)
+        return act(self.cfg, state, obs, explore)
 
-    # ------------------------------------------------------------------ learning
     def sample(self, replay, key):
         return replay_sample(replay, key, self.cfg.batch_size)
 
-    def critic_loss(self, critic, actor_target, critic_target, batch, critic_stats=(), actor_target_stats=(),
-                    critic_target_stats=()):
-        """Eq. 2.28-2.29 with mu' the target policy; terminal mask on real terminations only.
-
-        Returns ``(loss, (Q(s, a), the critic's new running stats))``. With batch norm, Q(s, a) uses
-        batch statistics (train mode), the targets mu'(s') and Q'(s', .) their running ones.
-        """
-        c = self.cfg
-        next_a = self.policy(actor_target, batch["next_obs"], actor_target_stats)
-        q_next = self.q(critic_target, batch["next_obs"], next_a, critic_target_stats)
-        y = c.reward_scale * batch["reward"] + c.gamma * (1.0 - batch["terminated"]) * q_next
-        q, critic_stats = self.q_bn(critic, critic_stats, batch["obs"], batch["action"], train=True)
-        return jnp.mean((q - jax.lax.stop_gradient(y)) ** 2), (q, critic_stats)
-
-    def actor_loss(self, actor, critic, batch, actor_stats=(), critic_stats=()):
-        """Eq. 2.30 for a deterministic policy: -mean Q(s, mu(s)); returns ``(loss, the actor's new running stats)``.
-
-        With batch norm mu(s) uses batch statistics (train mode) and Q its running ones (eval mode,
-        so the critic's statistics move only in the critic loss), as rllab's DDPG (the base of the
-        author's rllab++) evaluates ``qf.get_qval_sym(obs, policy.get_action_sym(obs), deterministic=True)``.
-        Q's normalized layers see the state only, so either mode leaves dQ/da per-sample.
-        """
-        a, actor_stats = self.policy_bn(actor, actor_stats, batch["obs"], train=True)
-        return -jnp.mean(self.q(critic, batch["obs"], a, critic_stats)), actor_stats
-
     def update(self, state: DDPGState, batch: dict) -> tuple[DDPGState, dict]:
-        """One critic step, then (every ``policy_delay`` steps) one actor step and target updates."""
-        c = self.cfg
-        aopt, copt = self._opts()
-        (closs, (q, critic_stats)), cg = jax.value_and_grad(self.critic_loss, has_aux=True)(
-            state.critic, state.actor_target, state.critic_target, batch, state.critic_stats,
-            state.actor_target_stats, state.critic_target_stats)
-        cupd, copt_state = copt.update(cg, state.critic_opt, state.critic)
-        critic = optax.apply_updates(state.critic, cupd)
-
-        def actor_step(_):
-            (aloss, actor_stats), ag = jax.value_and_grad(self.actor_loss, has_aux=True)(
-                state.actor, state.critic if c.actor_first else critic, batch, state.actor_stats,
-                state.critic_stats if c.actor_first else critic_stats)
-            aupd, aopt_state = aopt.update(ag, state.actor_opt, state.actor)
-            actor = optax.apply_updates(state.actor, aupd)
-            return (actor, aopt_state, actor_stats, soft_update(state.actor_target, actor, c.tau),
-                    soft_update(state.critic_target, critic, c.tau),
-                    soft_update(state.actor_target_stats, actor_stats, c.tau),
-                    soft_update(state.critic_target_stats, critic_stats, c.tau), aloss)
-
-        def skip(_):
-            return (state.actor, state.actor_opt, state.actor_stats, state.actor_target, state.critic_target,
-                    state.actor_target_stats, state.critic_target_stats, jnp.float32(jnp.nan))
-
-        if c.policy_delay == 1:
-            actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = actor_step(None)
-        else:
-            actor, aopt_state, actor_stats, at, ct, ats, cts, aloss = jax.lax.cond(
-                state.step % c.policy_delay == 0, actor_step, skip, None)
-        every = c.target_every or c.updates_per_step
-        if every > 1:  # keep the old targets except after update number j * every
-            at, ct, ats, cts = jax.lax.cond(
-                (state.step + 1) % every == 0, lambda _: (at, ct, ats, cts),
-                lambda _: (state.actor_target, state.critic_target, state.actor_target_stats,
-                           state.critic_target_stats), None)
-        new = DDPGState(actor, critic, at, ct, actor_stats, critic_stats, ats, cts, aopt_state, copt_state,
-                        state.noise, state.step + 1)
-        return new, {"critic_loss": closs, "actor_loss": aloss, "q_mean": jnp.mean(q)}
+        return update_step(self.cfg, state, batch, critic_loss=self.critic_loss, actor_loss=self.actor_loss)
 
     def update_flops(self) -> int:
-        """Matmul FLOPs of one :meth:`update`, in units of forward passes F: a trained net's forward +
-        backward is 3F (activation and weight gradients), an input-gradient-only backward is 1F.
-        Batch norm adds no matmuls (its elementwise work is not counted).
-        `make bench` prints the ratio of XLA's own count of the compiled update to this."""
-        c, B = self.cfg, self.cfg.batch_size
-        actor = mlp_flops(self.obs_dim, c.actor_hidden, self.act_dim, B)
-        critic = mlp_flops(self.obs_dim, c.critic_hidden, 1, B, self.act_dim, c.critic_action_layer)
-        crit_step = actor + critic + 3 * critic  # target mu', target Q', Q fwd+bwd
-        act_step = 3 * actor + 2 * critic  # mu fwd+bwd, Q fwd + input-gradient bwd (no weight grads)
-        return int(crit_step + act_step / c.policy_delay)
-
+        return update_flops(self.cfg, self.obs_dim, self.act_dim)

@@ -20,6 +20,7 @@ import scipy.stats
 import torch
 
 from common import tasks
+from common.config import ConfigError
 from common.ddpg import DDPGState, ddpg_config
 from common.nets import mlp_apply
 from common.replay import replay_add, replay_init, transition_spec
@@ -412,6 +413,12 @@ def test_losses_and_gradients_match_torch(variant):
         (al, _), ag = jax.jit(jax.value_and_grad(agent.actor_loss, has_aux=True))(actor, critic, b)
         assert float(al) == pytest.approx(tal.item(), rel=1e-5)
         _assert_grads(ag, tp["a"], "actor")
+
+
+def test_tdm_refuses_batch_norm():
+    """TDM's networks have no batch norm (B.1.3): the option fails at construction, named, instead of being ignored."""
+    with pytest.raises(ConfigError, match=r"TDM: DDPGConfig\.batch_norm = True is not supported"):
+        _agent(LAY3, {"max_tau": 3}, batch_norm=True)
 
 
 # ------------------------------------------------------------------------ 5. rollout tau

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from common.config import ConfigError
 from common.ddpg import DDPG
 from common.replay import replay_add, replay_init, transition_spec
 from papers.tdm_iclr18 import goals
@@ -80,3 +81,11 @@ def test_her_acts_on_s_and_g_only():
     np.testing.assert_array_equal(a1, agent.policy(st.actor, x[:-1]))
     with pytest.raises(ValueError, match="unknown goal-conditioned baseline"):
         her_configs("her2")
+
+
+def test_her_refuses_batch_norm():
+    """The pre-tanh penalty runs the actor without batch norm: the option fails at construction, named."""
+    lay = goals.layout(TASK)
+    hcfg, dcfg = her_configs("her", {}, {"batch_norm": True})
+    with pytest.raises(ConfigError, match=r"HER: DDPGConfig\.batch_norm = True is not supported"):
+        HER(dcfg, lay.obs_dim + lay.goal_dim, lay.act_dim, her=hcfg, lay=lay)

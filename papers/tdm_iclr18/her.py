@@ -8,18 +8,21 @@ tip-to-target, the pusher's puck-to-target, the weighted L1 of cheetah and the a
 output (B.1.2-B.1.3, "as in Andrychowicz et al. (2017)"). HER relabels 80% of the sampled goals
 with a future state of the same episode (rlkit's "k = 4", REFERENCE.md; the machinery is TDM's
 :func:`papers.tdm_iclr18.tdm.future_goal_index`); DDPG-sparse keeps every rollout goal.
-Everything else is DDPG (preset ch5).
+Everything else is DDPG (preset ch5): :class:`HER` passes DDPG's critic loss and its own actor loss
+to :func:`common.ddpg.update_step`, and acts with :func:`common.ddpg.act`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 
+from common import ddpg
 from common.config import ConfigError, hp, replace, validate
-from common.ddpg import ACTIVATIONS, DDPG, DDPGState, ddpg_config
+from common.ddpg import ACTIVATIONS, DDPGConfig, DDPGState, ddpg_config
 from common.loop import LoopConfig, run
 from common.nets import mlp_apply
 from common.replay import capacity
@@ -54,18 +57,41 @@ def her_configs(method: str, her: dict | None = None, ddpg: dict | None = None) 
 
 
 @dataclass(frozen=True)
-class HER(DDPG):
-    """DDPG on ``[s | g]`` with sparse rewards and (HER) future-goal relabelling. ``obs_dim`` is the
-    network input ``obs_dim + goal_dim``; the loop's rows are ``[s | g | t]`` (:mod:`goals`)."""
+class HER:
+    """DDPG on ``[s | g]`` with sparse rewards and (HER) future-goal relabelling, an agent of :mod:`common.loop`.
+    ``obs_dim`` is the network input ``obs_dim + goal_dim``; the loop's rows are ``[s | g | t]`` (:mod:`goals`)."""
 
+    cfg: DDPGConfig
+    obs_dim: int
+    act_dim: int
     her: HERConfig = HERConfig()
     lay: Layout | None = None
+
+    health_metrics = ddpg.HEALTH_METRICS
 
     def __post_init__(self):
         if self.lay is None or self.obs_dim != self.lay.obs_dim + self.lay.goal_dim:
             raise ConfigError("HER needs the task's Layout and obs_dim = layout.obs_dim + layout.goal_dim")
+        if self.cfg.batch_norm:  # actor_loss's pre-tanh penalty runs the actor without it: refuse, not ignore
+            raise ConfigError("HER: DDPGConfig.batch_norm = True is not supported (B.1.3's HER has none)")
+
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.batch_size
+
+    @property
+    def updates_per_step(self) -> int:
+        return self.cfg.updates_per_step
+
+    def init(self, key: jax.Array) -> DDPGState:
+        return ddpg.init_state(key, self.cfg, self.obs_dim, self.act_dim)
+
+    def policy(self, actor, obs) -> jax.Array:
+        """pi(s, g) (DDPG's policy network on ``[s | g]``)."""
+        return ddpg.policy(self.cfg, actor, obs)
 
     def sample(self, replay, key):
+        """A minibatch on ``[s | g]`` with the sparse reward, ``future_fraction`` of its goals future states."""
         lay, c = self.lay, self.her
         B = self.cfg.batch_size
         kidx, kgoal, kmix = jax.random.split(key, 3)
@@ -85,11 +111,22 @@ class HER(DDPG):
     def actor_loss(self, actor, critic, batch, actor_stats=(), critic_stats=()):
         """DDPG's -mean Q(s, g, pi(s, g)) plus ``action_l2`` times the mean squared pre-tanh output."""
         pre = mlp_apply(actor, batch["obs"], activation=ACTIVATIONS[self.cfg.actor_activation])
-        q = self.q(critic, batch["obs"], jnp.tanh(pre))
+        q = ddpg.q(self.cfg, critic, batch["obs"], jnp.tanh(pre))
         return -jnp.mean(q) + self.her.action_l2 * jnp.mean(pre ** 2), actor_stats
 
+    def update(self, state: DDPGState, batch: dict) -> tuple[DDPGState, dict]:
+        """DDPG's update step with DDPG's critic loss (Eq. 2.28-2.29) and the penalized actor loss above."""
+        return ddpg.update_step(self.cfg, state, batch, critic_loss=partial(ddpg.critic_loss, self.cfg),
+                                actor_loss=self.actor_loss)
+
+    def episode_start(self, state: DDPGState) -> DDPGState:
+        return ddpg.episode_start(state)
+
     def act(self, state: DDPGState, obs: jax.Array, explore: bool) -> tuple[DDPGState, jax.Array]:
-        return super().act(state, obs[..., :-1], explore)  # drop t: the policy sees [s | g]
+        return ddpg.act(self.cfg, state, obs[..., :-1], explore)  # drop t: the policy sees [s | g]
+
+    def update_flops(self) -> int:
+        return ddpg.update_flops(self.cfg, self.obs_dim, self.act_dim)
 
 
 def run_her(task: str, seed: int, method: str, her: dict, ddpg: dict, loop_cfg: LoopConfig, run_dir, resume: bool,

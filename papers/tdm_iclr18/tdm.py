@@ -14,10 +14,10 @@ episode is treated as terminal, and tau - 1 is used in the bootstrap otherwise):
 Vectorized supervision (default, 5.3.1 / B.1.5) regresses each Q_j on y_j, loss
 mean_m sum_j (Q_j - y_j)^2; the scalar ablation regresses Q on sum_j y_j. The policy
 pi(s, g, tau) (tanh output) maximizes sum_j Q_j (DDPG's actor step). tau is a raw scalar input of
-Q and pi (REFERENCE.md). Everything else is DDPG's (``common/ddpg.py``): :class:`TDM` subclasses
-:class:`common.ddpg.DDPG` and replaces its critic parameterization, its losses, its minibatch
-sampler (Algorithm 4 line 9: every sampled transition gets a new goal and a new tau) and its
-action choice (line 4: Eq. 5.8 or 5.9).
+Q and pi (REFERENCE.md). Everything else is DDPG's (``common/ddpg.py``): :class:`TDM` passes its
+own critic parameterization and losses to DDPG's :func:`~common.ddpg.update_step` (Algorithm 4
+line 12), and has its own minibatch sampler (line 9: every sampled transition gets a new goal and
+a new tau) and action choice (line 4: Eq. 5.8 or 5.9, then DDPG's exploration noise).
 
 Inputs are the layout of :mod:`papers.tdm_iclr18.goals`: replay rows hold ``[s | g | t]``; the
 sampler rewrites them into network inputs ``[s | g' | tau]`` and ``[s' | g' | tau - 1]``.
@@ -30,10 +30,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from common import ddpg
 from common.config import ConfigError
-from common.ddpg import DDPG, DDPGState
-from common.nets import mlp_apply, mlp_flops
-from common.noise import noise_step
+from common.ddpg import DDPGConfig, DDPGState
+from common.nets import mlp_apply
 from common.replay import capacity
 from papers.tdm_iclr18.goals import Layout, Planner, eval_key, pusher_goal, task_reward
 from papers.tdm_iclr18.hparams import TDMConfig
@@ -55,27 +55,44 @@ def future_goal_index(key: jax.Array, idx: jax.Array, t: jax.Array, horizon: int
 
 
 @dataclass(frozen=True)
-class TDM(DDPG):
-    """TDM learner. ``cfg`` is the DDPG base learner's config, ``tdm`` what TDM adds, ``lay`` the
-    task's input layout and ``plan`` its rollout-goal rule (Eq. 5.8 / 5.9)."""
+class TDM:
+    """TDM agent (of :mod:`common.loop`). ``cfg`` is the DDPG base learner's config, ``tdm`` what TDM adds,
+    ``lay`` the task's input layout and ``plan`` its rollout-goal rule (Eq. 5.8 / 5.9)."""
 
+    cfg: DDPGConfig
+    obs_dim: int
+    act_dim: int
     tdm: TDMConfig = TDMConfig()
     lay: Layout | None = None
     plan: Planner = Planner("task_goal")
+
+    health_metrics = ddpg.HEALTH_METRICS
 
     def __post_init__(self):
         if self.lay is None:
             raise ConfigError("TDM needs the task's Layout (papers.tdm_iclr18.goals.layout(task))")
         if self.obs_dim != self.lay.in_dim:
             raise ConfigError(f"TDM: obs_dim {self.obs_dim} != the layout's [s | g | t] size {self.lay.in_dim}")
-        if self.cfg.batch_norm:
-            raise ConfigError("TDM: batch_norm is not supported (the thesis's TDM has none, B.1.3)")
+        if self.cfg.batch_norm:  # the networks below have no batch norm: refuse rather than ignore the option
+            raise ConfigError("TDM: DDPGConfig.batch_norm = True is not supported (the thesis's TDM has none, B.1.3)")
         if self.tdm.max_tau > self.lay.horizon - 1:
             raise ConfigError(f"TDM: max_tau = {self.tdm.max_tau} must be in [0, H - 1 = {self.lay.horizon - 1}]")
 
     @property
+    def batch_size(self) -> int:
+        return self.cfg.batch_size
+
+    @property
+    def updates_per_step(self) -> int:
+        return self.cfg.updates_per_step
+
+    @property
     def critic_out_dim(self) -> int:
         return self.lay.goal_dim
+
+    def init(self, key: jax.Array) -> DDPGState:
+        """DDPG's state with a critic of goal_dim outputs (f)."""
+        return ddpg.init_state(key, self.cfg, self.obs_dim, self.act_dim, self.critic_out_dim)
 
     # ------------------------------------------------------------------ networks
     def q_vec(self, critic, x, action) -> jax.Array:
@@ -83,21 +100,23 @@ class TDM(DDPG):
         f = self.f(critic, x, action)
         return -jnp.abs(f - self.lay.split(x)[1])
 
+    def q(self, critic, x, action) -> jax.Array:
+        """``Q = sum_j Q_j`` (B.1.5)."""
+        return jnp.sum(self.q_vec(critic, x, action), axis=-1)
+
     def f(self, critic, x, action) -> jax.Array:
         """The goal-conditioned model f(s, a, g, tau) (the critic network's raw output)."""
         return mlp_apply(critic, self.net_input(x), extra=action, extra_at=self.cfg.critic_action_layer)
+
+    def policy(self, actor, x) -> jax.Array:
+        """pi(s, g, tau) in [-1, 1]^act_dim: DDPG's policy network on ``x = [s | g | tau]``."""
+        return ddpg.policy(self.cfg, actor, self.net_input(x))
 
     def net_input(self, x) -> jax.Array:
         """What the networks see of ``x = [s | g | tau]``: as it is, or with tau / max_tau (``tau_input``)."""
         if self.tdm.tau_input == "raw":
             return x
         return x.at[..., -1].multiply(1.0 / max(self.tdm.max_tau, 1))
-
-    def policy_bn(self, actor, stats, obs, train: bool):
-        return super().policy_bn(actor, stats, self.net_input(obs), train)
-
-    def q_bn(self, critic, stats, obs, action, train: bool):
-        return jnp.sum(self.q_vec(critic, obs, action), axis=-1), stats
 
     # ------------------------------------------------------------------ sampling (Algorithm 4 lines 8-9)
     def relabel(self, replay, key) -> dict:
@@ -139,6 +158,9 @@ class TDM(DDPG):
 
     def critic_loss(self, critic, actor_target, critic_target, batch, critic_stats=(), actor_target_stats=(),
                     critic_target_stats=()):
+        """Algorithm 4 line 11: vectorized ``mean_m sum_j l(Q_j - y_j)``, scalar ``mean_m l(sum_j Q_j - sum_j y_j)``,
+        l the squared error or 2 x Huber; returns ``(loss, (Q(s, a), critic_stats))`` as
+        :func:`common.ddpg.critic_loss` (no batch norm: the statistics pass through)."""
         y = jax.lax.stop_gradient(self.td_target(critic_target, actor_target, batch))
         qv = self.q_vec(critic, batch["obs"], batch["action"])
         err = qv - y if self.tdm.vectorized else (jnp.sum(qv, -1) - jnp.sum(y, -1))[:, None]
@@ -146,8 +168,13 @@ class TDM(DDPG):
         return jnp.mean(jnp.sum(per, axis=-1)), (jnp.sum(qv, -1), critic_stats)
 
     def actor_loss(self, actor, critic, batch, actor_stats=(), critic_stats=()):
+        """DDPG's actor step on the TDM: ``-mean_m sum_j Q_j(s, pi(s, g, tau), g, tau)``."""
         a = self.policy(actor, batch["obs"])
         return -jnp.mean(jnp.sum(self.q_vec(critic, batch["obs"], a), axis=-1)), actor_stats
+
+    def update(self, state: DDPGState, batch: dict) -> tuple[DDPGState, dict]:
+        """Algorithm 4 line 12: DDPG's update step (Adam steps, Polyak targets) on the two losses above."""
+        return ddpg.update_step(self.cfg, state, batch, critic_loss=self.critic_loss, actor_loss=self.actor_loss)
 
     # ------------------------------------------------------------------ acting (Algorithm 4 lines 4-5)
     def rollout_tau(self, t: jax.Array) -> jax.Array:
@@ -201,17 +228,14 @@ class TDM(DDPG):
         else:
             sub = eval_key(self.lay.split(obs)[2])
         _, a = self.choose(state.actor, state.critic, obs, sub)
-        if not explore:
-            return state, a
-        noise, eps = noise_step(state.noise, self.cfg.noise, self.cfg.noise_sigma, self.cfg.noise_theta)
-        return state._replace(noise=noise), jnp.clip(a + eps, -1.0, 1.0)
+        return ddpg.add_noise(self.cfg, state, a) if explore else (state, a)
+
+    def episode_start(self, state: DDPGState) -> DDPGState:
+        return ddpg.episode_start(state)
 
     def update_flops(self) -> int:
-        """Matmul FLOPs of one update (as DDPG's; the critic has goal_dim outputs)."""
-        c, B, gd = self.cfg, self.cfg.batch_size, self.lay.goal_dim
-        actor = mlp_flops(self.obs_dim, c.actor_hidden, self.act_dim, B)
-        critic = mlp_flops(self.obs_dim, c.critic_hidden, gd, B, self.act_dim, c.critic_action_layer)
-        return int(actor + critic + 3 * critic + (3 * actor + 2 * critic) / c.policy_delay)
+        """Matmul FLOPs of one update (DDPG's; the critic has goal_dim outputs)."""
+        return ddpg.update_flops(self.cfg, self.obs_dim, self.act_dim, self.critic_out_dim)
 
 
 def _huber(err: jax.Array, delta: float = 1.0) -> jax.Array:
