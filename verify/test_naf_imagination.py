@@ -19,6 +19,7 @@ import pytest
 from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, replace
+from common.lifecycle import Checkpoint
 from common.loop import LoopConfig, action_map
 from common.tvlg import TVLGConfig
 from papers.naf_icml16 import mb_loop
@@ -345,14 +346,14 @@ def test_checkpoint_keeps_the_episode_windows_and_the_prior_history(tmp_path):
     info = {"windows": {w: len(mb[w]) for w in mb_loop.WINDOWS}}
     runs.save_checkpoint(tmp_path, 1, mb_loop._windows_to_arrays(mb), info)
     arrays, info = runs.latest_checkpoint(tmp_path)
-    back = mb_loop._restore_mb(arrays, info)
+    back = mb_loop._restore_mb(Checkpoint(arrays, info))
     for w in mb_loop.WINDOWS:
         assert len(back[w]) == len(mb[w])
         for a, b in zip(mb[w], back[w], strict=True):
             np.testing.assert_array_equal(a.states, b.states)
             np.testing.assert_array_equal(a.actions, b.actions)
     np.testing.assert_array_equal(back["tvlg"].dyn.F, mb["tvlg"].dyn.F)
-    assert mb_loop._restore_mb(arrays, {"windows": {"B": 1, "B_old": 2}})["H"] == []
+    assert mb_loop._restore_mb(Checkpoint(arrays, {"windows": {"B": 1, "B_old": 2}}))["H"] == []
 
 
 # ----------------------------------------------------------------------------------------------

@@ -62,7 +62,8 @@ class State(NamedTuple):
     key: jax.Array
 
 
-def _np_params(policy: dict) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+def np_params(policy: dict) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """The policy's mean-network layers ``[(w, b)]`` and ``log_std`` as numpy arrays (for :func:`np_mean`)."""
     p = jax.device_get(policy)
     return [(np.asarray(layer["w"]), np.asarray(layer["b"])) for layer in p["mean"]], np.asarray(p["log_std"])
 
@@ -185,7 +186,7 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
 
     while host["env_steps"] < loop.total_steps:
         ts = time.perf_counter()
-        layers, log_std = _np_params(state.policy)
+        layers, log_std = np_params(state.policy)
         paths = collect(env, to_env, layers, log_std, cfg, rng)
         n = sum(len(p["reward"]) for p in paths)
         tc = time.perf_counter()
@@ -216,7 +217,7 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
             host["pending"][k].append(m[k])
         last = host["env_steps"] >= loop.total_steps
         if host["iterations"] % loop.eval_every == 0 or last:
-            params = _np_params(state.policy)[0]
+            params = np_params(state.policy)[0]
             rets, _ = evaluate(eval_env, lambda p, o: np_mean(p, o), params, loop.eval_episodes,
                                seed + 7919 * host["iterations"], to_env, flat_obs)
             life.append({"env_steps": host["env_steps"], "episodes": host["env_steps"] / EPISODE_UNIT,
