@@ -44,7 +44,7 @@ def _init(agent, seed=0):
         for i in range(len(sizes) - 1):
             lim = c.final_init if (i == len(sizes) - 2 and c.final_init is not None) else 1 / np.sqrt(sizes[i])
             layers.append({"w": _f32(rng.uniform(-lim, lim, (sizes[i], sizes[i + 1]))), "b": _f32(rng.uniform(-lim, lim, sizes[i + 1]))})
-        ins = sizes[:-1] if c.batch_norm else []
+        ins = sizes[:-1][:agent.n_bn]  # every layer's input, or all but the output layer's (bn_layers "hidden")
         params[name] = {"layers": layers, "bn": [{"scale": _f32(np.ones(d)), "offset": _f32(np.zeros(d))} for d in ins]}
         stats[name] = [{"mean": _f32(np.zeros(d)), "var": _f32(np.ones(d))} for d in ins]
     copy = lambda t: tmap(lambda x: _f32(np.asarray(x)), t)
@@ -53,7 +53,8 @@ def _init(agent, seed=0):
                     jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
-@pytest.mark.parametrize("variant", [{}, {"shared_torso": True, "batch_norm": True}], ids=["separate", "shared_bn"])
+@pytest.mark.parametrize("variant", [{}, {"shared_torso": True, "batch_norm": True},
+                                     {"batch_norm": True, "bn_layers": "hidden"}], ids=["separate", "shared_bn", "bn_hidden"])
 def test_state_builder_matches_init(variant):
     agent = _agent(obs_dim=4, act_dim=3, **variant)
     ref = jax.eval_shape(agent.init, jax.random.PRNGKey(0))

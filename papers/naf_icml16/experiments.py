@@ -55,8 +55,9 @@ def run_naf(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any
     obs_dim, act_dim = flat_obs(probe.reset(seed=seed)[0]).shape[0], probe.action_space.shape[0]
     probe.close()
     rec = {**record, "task": task, "method": method, "agent": cfg}
-    return run(NAF(cfg, obs_dim, act_dim), lambda s: tasks.make(task, seed=s), loop_cfg, run_dir, seed,
-               rec, METRIC_NAMES, resume=resume, name=f"{task}/{method}/seed{seed}", meta=meta)
+    agent = NAF(cfg, obs_dim, act_dim)  # its metric_names: METRIC_NAMES, plus the BN diagnostics if asked for
+    return run(agent, lambda s: tasks.make(task, seed=s), loop_cfg, run_dir, seed,
+               rec, agent.metric_names, resume=resume, name=f"{task}/{method}/seed{seed}", meta=meta)
 
 
 def run_one(task: str, seed: int, algo: str, agent_overrides: Mapping[str, Any], loop_cfg: LoopConfig,

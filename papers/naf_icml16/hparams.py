@@ -23,6 +23,9 @@ from dataclasses import dataclass
 from common.config import ConfigError, hp, replace, validate
 from common.noise import KINDS
 
+BN_LAYERS = ("all", "hidden")  # NAFConfig.bn_layers
+BN_TARGET_MODES = ("eval", "train", "joint")  # NAFConfig.bn_target_mode
+
 
 @dataclass(frozen=True)
 class NAFConfig:
@@ -32,6 +35,23 @@ class NAFConfig:
     shared_torso: bool = False  # 3.3 reads as one network per output (default); True: one torso, three heads
     batch_norm: bool = False  # 3.3.1: swept on/off (Algorithm 1 has none: off by default); placement ours, README
     bn_decay: float = hp(0.99, lo=0.0, hi=1.0, lo_open=True)  # ours: running-statistics decay per update (thesis silent)
+    # Which layer inputs batch norm normalizes (batch_norm only; the thesis says nowhere). "all": the input of every
+    # layer, the linear output layer's included (rllab++ "optional batch norm before each layer", REFERENCE.md).
+    # "hidden": the state input and the hidden layers' inputs, not the output layer's, so a train-mode V's batch mean
+    # is not pinned to b_out + w_out . offset. Reading: the DDPG paper (supp. 7) normalizes "the state input and all
+    # layers of the mu network and all layers of the Q network prior to the action input", so its Q's output layer
+    # takes an unnormalized input; V, L and mu are all parts of NAF's Q, read the same way. Issue 17.
+    bn_layers: str = hp("all", choices=BN_LAYERS)
+    # Batch-norm mode of the bootstrap V'(s') (batch_norm only; thesis and rllab++ silent, README). "eval": running
+    # statistics (target_stats), as acting and evaluation. "train": the target network on the s' minibatch with that
+    # minibatch's statistics (target_stats neither read nor updated by it). "joint": the online network's loss
+    # forward and the target network's forward both run on [s; s'] (2 x batch_size rows) in train mode, so Q(s, a)
+    # and V'(s') are normalized over the same rows, each network with its own weights (the online running statistics
+    # then move towards the joint batch's). Ours (issue 17); see NAF.bootstrap_value.
+    bn_target_mode: str = hp("eval", choices=BN_TARGET_MODES)
+    # Extra update metrics (NAF.metric_names): bn_target_gap, bn_mode_gap, per-layer batch/running variance log-ratios
+    # and mean shifts. Diagnostics only: off by default so default runs' metrics.csv keep their columns. Ours (issue 17).
+    bn_diagnostics: bool = False
     lr: float = hp(1e-3, lo=0.0, hi=1.0, lo_open=True)  # 3.3.1 sweeps {1e-4, 1e-3, 1e-2}; 1e-3: model-based runs, rllab++ qf lr
     gamma: float = hp(0.99, lo=0.0, hi=1.0)  # thesis silent; DDPG paper supp. 7 and rllab++: 0.99
     tau: float = hp(1e-3, lo=0.0, hi=1.0, lo_open=True)  # thesis silent; DDPG paper supp. 7 and rllab++: 0.001
@@ -48,6 +68,11 @@ class NAFConfig:
 
     def __post_init__(self):
         validate(self)
+        for name in ("bn_layers", "bn_target_mode"):
+            default = type(self).__dataclass_fields__[name].default
+            if getattr(self, name) != default and not self.batch_norm:
+                raise ConfigError(f"NAFConfig.{name} = {getattr(self, name)!r} chooses a batch-norm variant; it needs "
+                                  f"batch_norm = True (without batch norm only {default!r} applies)")
         if self.precision_noise and self.noise != "ou":
             raise ConfigError(f"NAFConfig.precision_noise replaces the innovations of the OU process; "
                               f"it needs noise = 'ou', got {self.noise!r}")

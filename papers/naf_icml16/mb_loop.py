@@ -6,7 +6,8 @@ controller (true model: iLQG or MPC from the episode's state; TVLG: the KL-step 
 window). Per env step: store the transition in ``R`` and in the window ``B``; every ``m`` env steps, once a
 model and ``B_old`` exist, imagine ``l`` steps from ``m`` states of ``B_old`` and store them in ``R_f``;
 then run ``I * l`` NAF updates on minibatches from ``R_f`` and ``I`` from ``R`` (one compiled call: the
-fictional ones first, then the real ones; the thesis gives no order). Every ``n`` episodes: refit the model
+fictional ones first, then the real ones; the thesis gives no order; ``mix_minibatches``: the same rows in
+``I (l + 1)`` mixed minibatches, each about 1/(l + 1) real). Every ``n`` episodes: refit the model
 (TVLG on ``B``; NN on all real data), take the KL step (TVLG with iLQG mixing), and ``B_old <- B``,
 ``B <- {}``. After ``imagination_off_episode`` episodes imagination stops, and with it the ``R_f``
 updates (3.3.3: "we switch off the imagination rollouts after 130 episodes").
@@ -111,6 +112,11 @@ class MBNAFConfig:
     nn_lr: float = hp(1e-3, lo=0.0, hi=1.0, lo_open=True)  # Nagabandi et al. 2018: Adam 1e-3
     nn_batch: int = hp(512, lo=1)  # Nagabandi et al. 2018: minibatch 512
     nn_fit_steps: int = hp(1000, lo=1)  # Adam steps per refit (every n episodes, on all real data); ours
+    # Algorithm 2 reads "a random minibatch of m transitions I l times from R_f and I times from R": each minibatch
+    # purely imagined or purely real (default), so batch norm's running statistics are ~l/(l+1) from imagined
+    # data. True (ours, issue 17): the same sampled rows re-partitioned (mix_minibatches) so every minibatch holds
+    # the step's real:imagined proportion (1:l); same number of updates, same rows in total.
+    mix_minibatches: bool = False
 
     def __post_init__(self):
         validate(self)
@@ -179,12 +185,43 @@ class StepFns(NamedTuple):
     greedy: Callable  # (agent state, obs [batch]) -> mu
 
 
+def real_rows_per_minibatch(n_real: int, n_fict: int, m: int) -> np.ndarray:
+    """Real rows in each of the ``n_real + n_fict`` mixed minibatches of ``m`` rows (``mix_minibatches``).
+
+    The ``R = n_real m`` real rows spread as evenly as whole rows allow: minibatch ``k`` holds
+    ``floor((k + 1) R / N) - floor(k R / N)`` of them (``N = n_real + n_fict``), so each holds ``floor(R / N)`` or
+    one more, in total ``R``; the rest of its ``m`` rows are imagined. I = 5, l = 10, m = 64: 55 minibatches, 10
+    with 5 real rows and 45 with 6 (320 real, 3,200 imagined, as the 5 real and 50 imagined minibatches had).
+    """
+    n, r = n_real + n_fict, n_real * m
+    k = np.arange(n + 1)
+    return np.diff(k * r // n)
+
+
+def mix_minibatches(fict_batches: dict, real_batches: dict) -> dict:
+    """Re-partition stacked minibatches ``[n_fict, m, ...]`` (imagined) and ``[n_real, m, ...]`` (real) into
+    ``n_fict + n_real`` mixed minibatches of ``m`` rows, each with :func:`real_rows_per_minibatch`'s real rows
+    (imagined rows first, then real). The rows are the same ones: drawn uniformly with replacement
+    (``replay_sample``), a re-partition is a sample of the mixed minibatches with the same distribution."""
+    n_fict, m = jax.tree_util.tree_leaves(fict_batches)[0].shape[:2]
+    n_real = jax.tree_util.tree_leaves(real_batches)[0].shape[0]
+    per = real_rows_per_minibatch(n_real, n_fict, m)
+    r0, f0 = np.concatenate([[0], np.cumsum(per)]), np.concatenate([[0], np.cumsum(m - per)])
+    f_total = n_fict * m  # flat rows: imagined [0, f_total), real [f_total, f_total + n_real m)
+    idx = np.stack([np.concatenate([np.arange(f0[k], f0[k + 1]), f_total + np.arange(r0[k], r0[k + 1])])
+                    for k in range(n_fict + n_real)])
+    flat = jax.tree_util.tree_map(lambda f, r: jnp.concatenate([f.reshape((-1, *f.shape[2:])),
+                                                                r.reshape((-1, *r.shape[2:]))]), fict_batches, real_batches)
+    return jax.tree_util.tree_map(lambda x: x[idx], flat)
+
+
 @functools.lru_cache(maxsize=8)
-def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...]) -> StepFns:
+def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...], mix: bool = False) -> StepFns:
     """The loop's compiled calls (cached per agent, so a second run in the same process reuses them).
 
     ``update`` samples ``n_fict`` minibatches from ``R_f`` and ``n_real`` from ``R`` with
-    ``agent.sample`` and runs ``agent.update`` over all of them in one ``lax.scan`` (fictional first).
+    ``agent.sample`` and runs ``agent.update`` over all of them in one ``lax.scan`` (fictional first;
+    ``mix``: the same rows re-partitioned into mixed minibatches, :func:`mix_minibatches`).
     As in ``common.loop``, the buffers are separate read-only arguments and the rest of the carry is
     donated; insertion is its own donated call.
     """
@@ -196,7 +233,12 @@ def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...]) -> Step
             parts.append(jax.vmap(lambda k: agent.sample(fict, k))(jax.random.split(kf, n_fict)))
         if n_real:
             parts.append(jax.vmap(lambda k: agent.sample(replay, k))(jax.random.split(kr, n_real)))
-        batches = parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *parts)
+        if len(parts) == 1:
+            batches = parts[0]
+        elif mix:
+            batches = mix_minibatches(*parts)
+        else:
+            batches = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *parts)
         out = scan_batches(agent, metric_names, carry._replace(key=key), batches)
         return out, out.healthy
 
@@ -273,7 +315,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
     length = cfg.rollout_length
     n_upd = agent.updates_per_step * loop.update_every
     sigma, theta = agent.cfg.noise_sigma, agent.cfg.noise_theta
-    fns = make_mb_step_fns(agent, act_dim, tuple(metric_names))
+    fns = make_mb_step_fns(agent, act_dim, tuple(metric_names), cfg.mix_minibatches)
     spec = transition_spec(obs_dim, act_dim)
     carry = MBCarry(agent.init(jax.random.PRNGKey(seed)), replay_init(spec, loop.replay_capacity),
                     replay_init(spec, (cfg.fictional_capacity or loop.replay_capacity) if length > 0 else 1),
@@ -474,8 +516,10 @@ def run_mb(task: str, seed: int, method: str, model: str, agent_overrides: Mappi
     obs_dim, act_dim = flat_obs(probe.reset(seed=seed)[0]).shape[0], probe.action_space.shape[0]
     probe.close()
     rec = {**record, "task": task, "task_kwargs": kw, "method": f"{method}_{model}", "agent": agent_cfg}
-    return run_mb_naf(NAF(agent_cfg, obs_dim, act_dim), lambda s: tasks.make(task, seed=s, **kw), cfg, loop_cfg,
-                      run_dir, seed, rec, resume=resume, name=f"{task}/{method}_{model}/seed{seed}", meta=meta)
+    agent = NAF(agent_cfg, obs_dim, act_dim)  # its metric_names: METRIC_NAMES, plus the BN diagnostics if asked for
+    return run_mb_naf(agent, lambda s: tasks.make(task, seed=s, **kw), cfg, loop_cfg, run_dir, seed, rec,
+                      metric_names=agent.metric_names, resume=resume, name=f"{task}/{method}_{model}/seed{seed}",
+                      meta=meta)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -24,7 +24,9 @@ function V, the advantage matrix L, and the mean mu": by default three separate 
 ``shared_torso`` is the option of one 2x200 network with all outputs on its last layer.
 ``batch_norm`` (swept on/off in 3.3.1; the thesis does not say where) normalizes the input of every
 layer of every network (as in the author's rllab++ code, REFERENCE.md); see the README for the
-train/test-mode choices.
+train/test-mode choices. Issue 17's options, all off by default: ``bn_layers = "hidden"`` leaves the
+output layer's input unnormalized, ``bn_target_mode`` computes V'(s') with batch statistics ("train",
+"joint"; :meth:`NAF.bootstrap_value`), ``bn_diagnostics`` adds the metrics of :meth:`NAF.bn_diagnostics`.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 import optax
 from jax.scipy.linalg import solve_triangular
 
-from common.nets import bn_init, mlp_bn_apply, mlp_flops, mlp_init, soft_update
+from common.nets import BN_EPS, bn_init, mlp_bn_apply, mlp_flops, mlp_init, soft_update
 from common.noise import NoiseState, noise_init, noise_reset, noise_step
 from common.replay import replay_sample
 from papers.naf_icml16.hparams import NAFConfig
@@ -86,6 +88,26 @@ class NAF:
     act_dim: int
 
     health_metrics = ("loss", "q_mean")  # computed on every update: the loop's NaN guard
+    base_metrics = ("loss", "q_mean", "v_mean", "log_l_diag_max")  # = experiments.METRIC_NAMES
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        """The update metrics a loop logs: :attr:`base_metrics`, plus :meth:`bn_diagnostics`' with ``bn_diagnostics``."""
+        if not self.cfg.bn_diagnostics:
+            return self.base_metrics
+        v = "vml" if self.cfg.shared_torso else "v"
+        nets = (*self._heads(), f"{v}_tgt")
+        layers = range(self.n_bn)
+        return (*self.base_metrics, "bn_target_gap", "bn_mode_gap",
+                *(f"bn_logvar_{n}{i}" for n in nets for i in layers),
+                *(f"bn_shift_{n}{i}" for n in (v, f"{v}_tgt") for i in layers))
+
+    @property
+    def n_bn(self) -> int:
+        """Batch norms per network: every layer's input ("all"), or all but the output layer's ("hidden")."""
+        if not self.cfg.batch_norm:
+            return 0
+        return len(self.cfg.hidden) + (1 if self.cfg.bn_layers == "all" else 0)
 
     @property
     def batch_size(self) -> int:
@@ -111,7 +133,8 @@ class NAF:
         params, stats = {}, {}
         for k, (name, out) in zip(jax.random.split(knet, len(self._heads())), self._heads().items(), strict=True):
             layers = mlp_init(k, self.obs_dim, c.hidden, out, final_init=c.final_init)
-            bn, stats[name] = bn_init([layer["w"].shape[0] for layer in layers] if c.batch_norm else [])
+            # the inputs of the first n_bn layers: every layer's ("all") or all but the output layer's ("hidden")
+            bn, stats[name] = bn_init([layer["w"].shape[0] for layer in layers][:self.n_bn])
             params[name] = {"layers": layers, "bn": bn}
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (no aliasing: the loop donates buffers)
         return NAFState(params, copy(params), stats, copy(stats), self._opt().init(params),
@@ -135,11 +158,12 @@ class NAF:
             outs = {"v": o[..., :1], "mu": o[..., 1:1 + self.act_dim], "l": o[..., 1 + self.act_dim:]}
         return outs["v"][..., 0], jnp.tanh(outs["mu"]), l_matrix(outs["l"], self.act_dim), new_stats
 
-    def value(self, params, stats, obs) -> jax.Array:
-        """V(s) in test mode (running BN statistics); with separate networks only V's is evaluated."""
+    def value(self, params, stats, obs, train: bool = False) -> jax.Array:
+        """V(s), by default in test mode (running BN statistics; ``train``: the batch's, running statistics not
+        returned); with separate networks only V's is evaluated."""
         if self.cfg.shared_torso:
-            return self.outputs(params, stats, obs)[0]
-        return _net_apply(params["v"], stats["v"], obs, False, self.cfg.bn_decay)[0][..., 0]
+            return self.outputs(params, stats, obs, train)[0]
+        return _net_apply(params["v"], stats["v"], obs, train, self.cfg.bn_decay)[0][..., 0]
 
     def q(self, params, stats, obs, action, train: bool = False):
         """Q(s, a) = A(s, a) + V(s) (Eq. 3.3)."""
@@ -197,15 +221,42 @@ class NAF:
     def sample(self, replay, key):
         return replay_sample(replay, key, self.cfg.batch_size)
 
+    def _joint(self, batch) -> jax.Array:
+        """[s; s'] (2 x batch rows): the rows both forwards normalize over with ``bn_target_mode = "joint"``."""
+        return jnp.concatenate([batch["obs"], batch["next_obs"]], axis=0)
+
+    def bootstrap_value(self, target, target_stats, batch) -> jax.Array:
+        """V'(s') of the target network, in the batch-norm mode ``bn_target_mode`` (the same in all without BN).
+
+        "eval" (default): running statistics ``target_stats`` (the Polyak averages of the online running
+        statistics). "train": the s' minibatch's own statistics through the target network's layers;
+        ``target_stats`` is neither read nor updated. "joint": the target network in train mode on [s; s'], the
+        s' rows; the statistics are those of the same 2B rows the loss's online forward normalizes over (each
+        network's own activations; at the state input they are the same numbers).
+        """
+        mode = self.cfg.bn_target_mode
+        if mode == "joint":
+            return self.value(target, target_stats, self._joint(batch), train=True)[batch["obs"].shape[0]:]
+        return self.value(target, target_stats, batch["next_obs"], train=mode == "train")
+
     def target_value(self, target, target_stats, batch) -> jax.Array:
-        """y = reward_scale * r + gamma * (1 - terminated) * V'(s') (Algorithm 1), V' of the target net."""
+        """y = reward_scale * r + gamma * (1 - terminated) * V'(s') (Algorithm 1), V' of the target net
+        (:meth:`bootstrap_value`)."""
         c = self.cfg
-        v_next = self.value(target, target_stats, batch["next_obs"])
+        v_next = self.bootstrap_value(target, target_stats, batch)
         return c.reward_scale * batch["reward"] + c.gamma * (1.0 - batch["terminated"]) * v_next
 
     def loss(self, params, stats, y, batch):
-        """L = mean_i (y_i - Q(s_i, a_i))^2 (Algorithm 1); returns (loss, (Q, V, L, new stats))."""
-        v, mu, l_mat, new_stats = self.outputs(params, stats, batch["obs"], train=True)
+        """L = mean_i (y_i - Q(s_i, a_i))^2 (Algorithm 1); returns (loss, (Q, V, L, new stats)).
+
+        With ``bn_target_mode = "joint"`` the train-mode forward runs on [s; s'] (its batch statistics, and the
+        running statistics' update, are the 2B rows'); the loss reads the s rows only."""
+        if self.cfg.bn_target_mode == "joint":
+            n = batch["obs"].shape[0]
+            v, mu, l_mat, new_stats = self.outputs(params, stats, self._joint(batch), train=True)
+            v, mu, l_mat = v[:n], mu[:n], l_mat[:n]
+        else:
+            v, mu, l_mat, new_stats = self.outputs(params, stats, batch["obs"], train=True)
         q = v + advantage(l_mat, mu, batch["action"])
         return jnp.mean((jax.lax.stop_gradient(y) - q) ** 2), (q, v, l_mat, new_stats)
 
@@ -222,11 +273,53 @@ class NAF:
                              step=state.step + 1)
         # log_l_diag_max: the largest log-diagonal entry of L in the batch, the early sign of the
         # precision blowing up that precedes the NaN divergence public ports report.
-        return new, {"loss": loss, "q_mean": jnp.mean(q), "v_mean": jnp.mean(v),
-                     "log_l_diag_max": jnp.max(log_diag)}
+        metrics = {"loss": loss, "q_mean": jnp.mean(q), "v_mean": jnp.mean(v), "log_l_diag_max": jnp.max(log_diag)}
+        if c.bn_diagnostics:
+            metrics.update(self.bn_diagnostics(state, batch, stats))
+        return new, metrics
+
+    def bn_diagnostics(self, state: NAFState, batch: dict, stats: dict) -> dict:
+        """Issue 17's batch-norm diagnostics of one update (names: :attr:`metric_names`); ``state`` is the state before
+        the update, ``stats`` the online running statistics after the loss's forward.
+
+        - ``bn_target_gap``: mean over the minibatch of the V'(s') the target uses (:meth:`bootstrap_value`) minus
+          mean V(s') of the online network in train mode (the s' batch's statistics); the TD fixed point moves V
+          by about this gap / (1 - gamma) if it persists.
+        - ``bn_mode_gap``: mean V'(s') of the target network in eval mode (running statistics) minus in train mode
+          (the s' batch's): the part of the gap the mode alone makes, target lag excluded.
+        - ``bn_logvar_<net><i>``: mean over features of log((batch var + eps) / (running var + eps)) at the input of
+          batch norm ``i`` of network ``<net>``: the online V, mu, L (or ``vml``) on the loss's rows (s, or [s; s']
+          for "joint") against ``stats`` before the update, and ``<v>_tgt``, the target V network on the s' rows
+          against ``target_stats``; 0 where batch and running variances agree.
+        - ``bn_shift_<v or v_tgt><i>``: mean over features of |batch mean - running mean| / sqrt(running var + eps)
+          (the same rows and statistics; the V networks only).
+
+        The batch statistics are read back from the running statistics' update ``new = d old + (1 - d) batch``
+        (no extra forward; float32 rounding then leaves a relative error of about 1e-7 / (1 - d), 1e-5 at the
+        default d = 0.99).
+        """
+        c, s2, d = self.cfg, batch["next_obs"], self.cfg.bn_decay
+        v = "vml" if c.shared_torso else "v"
+        out_t, target_new = _net_apply(state.target[v], state.target_stats[v], s2, True, d)
+        v_target_train = out_t[..., 0]
+        v_online_train = self.value(state.params, state.stats, s2, train=True)
+        v_target_eval = self.value(state.target, state.target_stats, s2)
+        out = {"bn_target_gap": jnp.mean(self.bootstrap_value(state.target, state.target_stats, batch))
+                                - jnp.mean(v_online_train),
+               "bn_mode_gap": jnp.mean(v_target_eval) - jnp.mean(v_target_train)}
+        nets = [(n, state.stats[n], stats[n]) for n in self._heads()]
+        nets.append((f"{v}_tgt", state.target_stats[v], target_new))
+        for label, old, new in nets:
+            for i, (o, n) in enumerate(zip(old, new, strict=True)):
+                mean, var = ((n[k] - d * o[k]) / (1.0 - d) for k in ("mean", "var"))
+                out[f"bn_logvar_{label}{i}"] = jnp.mean(jnp.log((jnp.maximum(var, 0.0) + BN_EPS) / (o["var"] + BN_EPS)))
+                if label in (v, f"{v}_tgt"):
+                    out[f"bn_shift_{label}{i}"] = jnp.mean(jnp.abs(mean - o["mean"]) * jax.lax.rsqrt(o["var"] + BN_EPS))
+        return out
 
     def update_flops(self) -> int:
-        """Matmul FLOPs of one :meth:`update`: target V' forward + online forward and backward (3F)."""
-        B = self.cfg.batch_size
+        """Matmul FLOPs of one :meth:`update`: target V' forward + online forward and backward (3F); both over
+        2B rows with ``bn_target_mode = "joint"`` (the diagnostics' forwards are not counted)."""
+        B = self.cfg.batch_size * (2 if self.cfg.bn_target_mode == "joint" else 1)
         flops = {name: mlp_flops(self.obs_dim, self.cfg.hidden, out, B) for name, out in self._heads().items()}
         return int(flops.get("v", flops.get("vml", 0)) + 3 * sum(flops.values()))
