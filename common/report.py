@@ -346,9 +346,10 @@ class Merged:
 
     command: str
     sources: tuple[str, ...]
-    cells: Mapping[tuple[str, str], tuple[tuple[str, tuple[int, ...], bool], ...]]
-    """(task, method) -> ``(source folder, seeds, recovered)`` per source that holds the cell;
-    ``recovered``: the source had no per-seed rows, its values were recovered from its summary."""
+    cells: Mapping[tuple[str, str], tuple[tuple[str, tuple[int, ...], str], ...]]
+    """(task, method) -> ``(source folder, seeds, how)`` per source that holds the cell; ``how`` a key of
+    :data:`MERGE_HOW`: "recorded" per-seed rows, "recovered" from the source's summary, or the summary
+    "kept" as it is (a curve metric, no per-seed rows)."""
     machines: tuple[str, ...]
     commits: tuple[str, ...]
 
@@ -635,10 +636,8 @@ def to_markdown(s: Summary) -> str:
                   "(their run folders are gone; each source's own report names the commands). Per cell:", "",
                   "| task | method | source | seeds | per-seed values |", "|---|---|---|---|---|"]
         for (task, method), parts in s.merged.cells.items():
-            for src, ks, recovered in parts:
-                lines.append(f"| {task} | {method} | `{src}` | {' '.join(map(str, ks))} | "
-                             + ("recovered from the source's summary (`recover_seeds`)" if recovered else "recorded")
-                             + " |")
+            for src, ks, how in parts:
+                lines.append(f"| {task} | {method} | `{src}` | {' '.join(map(str, ks))} | {MERGE_HOW[how]} |")
     machines = _machines(s.used) if s.merged is None else list(s.merged.machines)
     commit_list = _commits(s.used) if s.merged is None else list(s.merged.commits)
     lines += ["", "| | |", "|---|---|",
@@ -871,7 +870,14 @@ def write_files(s: Summary, out_dir: str | os.PathLike) -> ReportFiles:
 MERGEABLE = {"final_distance": ("final_distance",),
              "best_and_episodes_to_within": ("best_return", "episodes_to_within")}
 """Metric kinds whose quantities are means of per-seed values, so tables of disjoint seeds merge
-exactly. Table 4.2's ``max_average_return`` is taken on the seed-averaged curve and does not."""
+exactly. Table 4.2's ``max_average_return`` is taken on the seed-averaged curve and does not: its
+tables merge cell by cell, each cell whole from one source (its summary kept as it is)."""
+
+
+MERGE_HOW = {"recorded": "recorded",
+             "recovered": "recovered from the source's summary (`recover_seeds`)",
+             "kept": "not recorded; the source's summary of the cell kept as it is (a curve metric)"}
+"""How a merged cell's per-seed values came (the merged markdown's last column)."""
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -920,13 +926,14 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
     recorded. The merged summary is recomputed from the per-seed values with the same statistics as
     :func:`summarize` (mean, sample std, percentile bootstrap CI), the curves are the union of the
     recorded curves (the plot's ``n`` says how many), and the markdown names every source, its
-    seeds, and the machines and commits the sources' reports record.
+    seeds, and the machines and commits the sources' reports record. A metric taken on the
+    seed-averaged curve (Table 4.2's) cannot combine seeds of different sources: each of its cells
+    must come whole from one source, whose summary it keeps as it is.
     """
     m = experiment.metric
-    if m.kind not in MERGEABLE:
-        raise ReportError(f"{experiment.name}: metric {m.kind!r} is computed on the seed-averaged curve, so it "
-                          "cannot be merged from per-seed tables; rerun the report from the run folders")
-    names, qnames = experiment.name, MERGEABLE[m.kind]
+    whole = m.kind not in MERGEABLE  # a curve metric: each cell comes whole from one source
+    names, qnames = experiment.name, MERGEABLE.get(m.kind, (m.kind,))
+    kept: dict[tuple[str, str], dict[str, dict[str, str]]] = {}  # whole cells: their source's summary rows
     budgets: set[str] = set()
     per_seed: dict[tuple[str, str], list[dict[str, Any]]] = {}
     seeds_of: dict[tuple[str, str], dict[int, str]] = {}
@@ -955,13 +962,21 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
             if missing:
                 raise ReportError(f"{summary_csv}: {cell[0]}/{cell[1]} has no {', '.join(missing)} row")
             seeds = tuple(int(x) for x in qs[qnames[0]]["seeds"].split())
+            if whole:
+                if cell in kept:
+                    raise ReportError(f"{cell[0]}/{cell[1]} is in both {cells[cell][0][0]} and {src}: metric {m.kind!r} "
+                                      "is computed on the seed-averaged curve, so a cell's seeds cannot be combined "
+                                      "across sources; rerun the report from the run folders of all its seeds")
+                kept[cell] = qs
             for k in seeds:
                 if k in seeds_of.get(cell, {}):
                     raise ReportError(f"{cell[0]}/{cell[1]} seed {k} is in both {seeds_of[cell][k]} and {src}: "
                                       "drop it from one source")
                 seeds_of.setdefault(cell, {})[k] = str(src)
             rows = given.get(cell, {})
-            if rows:
+            if whole and not rows:  # its summary is kept as it is; no per-seed values to recover
+                new = []
+            elif rows:
                 if set(rows) != set(seeds):
                     raise ReportError(f"{src}: {cell[0]}/{cell[1]} summarizes seeds {list(seeds)} but "
                                       f"{seeds_csv.name} holds seeds {sorted(rows)}")
@@ -980,7 +995,7 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
                     for row, v in zip(new, vals, strict=True):
                         row[q] = repr(float(v))
             per_seed.setdefault(cell, []).extend(new)
-            cells.setdefault(cell, []).append((str(src), seeds, not rows))
+            cells.setdefault(cell, []).append((str(src), seeds, "recorded" if rows else "kept" if whole else "recovered"))
         if curves_csv.exists():
             for r in _read_rows(curves_csv):
                 c = evals.setdefault((r["task"], r["method"], int(r["seed"])),
@@ -1006,7 +1021,11 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
         paper = experiment.paper_numbers.get(cell, {})
         for q in qnames:
             x = np.array([_num(r.get(q)) for r in rows])
-            if x.size:
+            if cell in kept:  # a curve metric: the source's own summary of the cell
+                r = kept[cell][q]
+                quantities.append(Quantity(*cell, q, seeds, _num(r["value"]), _num(r["std"]), _num(r["ci_low"]),
+                                           _num(r["ci_high"]), paper.get(q, math.nan)))
+            elif x.size:
                 quantities.append(Quantity(*cell, q, seeds, float(np.nanmean(x)), sample_std(x), *bootstrap_ci(x),
                                            paper.get(q, math.nan)))
             else:

@@ -271,7 +271,7 @@ def test_merge_tables_of_two_sessions_equals_the_report_of_all_runs(tmp_path):
     assert files.png.stat().st_size > 0
 
 
-def test_merge_tables_refuses_overlaps_unrecoverable_cells_and_curve_metrics(tmp_path, capsys):
+def test_merge_tables_refuses_overlaps_unrecoverable_cells_and_curve_metrics_across_sources(tmp_path, capsys):
     exp = fig52_toy()
     for seed in range(4):
         write_run(tmp_path / "runs", exp, "reacher", "TDM", seed, rows_from([0.0] * 2, distances=[1.0, 0.1 * seed]))
@@ -282,10 +282,40 @@ def test_merge_tables_refuses_overlaps_unrecoverable_cells_and_curve_metrics(tmp
     a.seeds_csv.unlink()  # 4 seeds without per-seed rows: the summary does not determine them
     with pytest.raises(report.ReportError, match="3 seeds or fewer"):
         report.merge_tables(exp, [tmp_path / "a"], tmp_path / "out")
-    t42 = Experiment(name="t42", paper="qprop_ipg", run_fn="x.y:z", grids={"local": Grid(("hc",), ("A",), (0,))},
+    t42 = Experiment(name="t42", paper="qprop_ipg", run_fn="x.y:z", grids={"local": Grid(("hc",), ("A", "B"), (0, 1))},
                      metric=Metric("max_average_return", source="Table 4.2"))
-    with pytest.raises(report.ReportError, match="seed-averaged curve"):
-        report.merge_tables(t42, [tmp_path / "a"], tmp_path / "out")
+    for seed in (0, 1):
+        write_run(tmp_path / "r42a", t42, "hc", "A", seed, rows_from([1.0, 5.0 + seed, 2.0]))
+    write_run(tmp_path / "r42b", t42, "hc", "A", 2, rows_from([0.0, 0.0, 9.0]))
+    report.write_report(t42, tmp_path / "r42a", tmp_path / "t42a")
+    report.write_report(t42, tmp_path / "r42b", tmp_path / "t42b")
+    with pytest.raises(report.ReportError, match="seed-averaged curve, so a cell's seeds cannot be combined"):
+        report.merge_tables(t42, [tmp_path / "t42a", tmp_path / "t42b"], tmp_path / "out")
     assert report.main([exp.name, "--merge", str(tmp_path / "b")], experiments={exp.name: exp}) == 2
     assert "--merge needs --out" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # nothing written by a refused merge
+
+
+def test_a_curve_metric_merges_cell_by_cell_keeping_each_cells_summary(tmp_path):
+    """Table 4.2's metric (max of the seed-averaged curve) cannot combine seeds of two sources, but tables of
+    disjoint cells merge: each cell's summary is the one its own source's report computed, bit for bit."""
+    t42 = Experiment(name="t42", paper="qprop_ipg", run_fn="x.y:z", grids={"local": Grid(("hc",), ("A", "B"), (0, 1))},
+                     metric=Metric("max_average_return", source="Table 4.2"), paper_numbers={("hc", "B"): {
+                         "max_average_return": 7.0}})
+    for seed in (0, 1):  # A's seed-mean curve peaks at its 2nd evaluation (5.5), B's at its 3rd
+        write_run(tmp_path / "ra", t42, "hc", "A", seed, rows_from([1.0, 5.0 + seed, 2.0]))
+        write_run(tmp_path / "rb", t42, "hc", "B", seed, rows_from([0.0, 1.0, 3.0 * (seed + 1)]))
+    a = report.write_report(t42, tmp_path / "ra", tmp_path / "sa")
+    b = report.write_report(t42, tmp_path / "rb", tmp_path / "sb")
+    a.seeds_csv.unlink()  # a source from before the per-seed CSV: its cell is kept whole
+    files = report.merge_tables(t42, [tmp_path / "sa", tmp_path / "sb"], tmp_path / "merged")
+
+    def rows(path):
+        with open(path) as f:
+            return {r["method"]: r for r in csv.DictReader(f)}
+
+    got = rows(files.csv)
+    assert got["A"] == {**rows(a.csv)["A"]} and got["B"] == rows(b.csv)["B"]
+    assert float(got["A"]["value"]) == 5.5 and float(got["B"]["value"]) == 4.5 and got["B"]["paper"] == "7.0"
+    md = files.markdown.read_text()
+    assert "the source's summary of the cell kept as it is (a curve metric)" in md and "| 0 1 | recorded |" in md
