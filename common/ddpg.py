@@ -315,14 +315,6 @@ class DDPG:
 
     health_metrics = HEALTH_METRICS
 
-    @property
-    def batch_size(self) -> int:
-        return self.cfg.batch_size
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.cfg.updates_per_step
-
     def init(self, key: jax.Array) -> DDPGState:
         return init_state(key, self.cfg, self.obs_dim, self.act_dim)
 

@@ -56,9 +56,13 @@ class LoopConfig:
         validate(self)
 
 
+class AgentConfig(Protocol):
+    batch_size: int  # minibatch rows of one update
+    updates_per_step: int  # I: updates per env step
+
+
 class Agent(Protocol):
-    batch_size: int
-    updates_per_step: int
+    cfg: AgentConfig  # the learner's config: the loop reads the minibatch size and I from it
     health_metrics: tuple[str, ...]  # update metrics computed on every update; non-finite = diverged
 
     def init(self, key: jax.Array) -> Any: ...
@@ -239,7 +243,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
 
     life.start_clock(host["wall_time"], host["env_steps"])
     ep_return = 0.0
-    n_upd = agent.updates_per_step * cfg.update_every
+    n_upd = agent.cfg.updates_per_step * cfg.update_every
 
     def phase(t):  # (n_updates after storing transition t, random action for step t+1)
         upd = n_upd if (t >= cfg.learning_starts and t % cfg.update_every == 0) else 0
@@ -284,9 +288,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
             host["pending_returns"].append(ep_return)
             ep_return = 0.0
         if t >= host["next_eval"] or t == cfg.total_steps:
-            carry = _log_row(carry, life, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names)
-            life.say(f"step {t}: eval return {life.rows[-1]['eval_return']} "
-                     f"(train return {life.rows[-1]['train_return'] or '-'})")
+            carry = log_row(carry, life, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names)
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -301,7 +303,11 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
     return life.finish()
 
 
-def _log_row(carry, life: Lifecycle, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names) -> Carry:
+def log_row(carry, life: Lifecycle, host: dict, greedy, eval_env, to_env, obs_fn, cfg, seed: int, metric_names,
+            extra: dict | None = None, say: str = ""):
+    """Test the greedy policy (``cfg.eval_episodes`` episodes, the reset seeds of evaluation ``host["eval_index"]``),
+    append the metrics row (returns, the update metrics' means since the last row, and ``extra``), say it, and
+    return the carry with the metric sums reset. Shared by this loop and chapter 3's Algorithm 2."""
     rets, dists = evaluate(eval_env, greedy, carry.agent, cfg.eval_episodes, seed + 7919 * (host["eval_index"] + 1),
                            to_env, obs_fn)
     msum, mcount = jax.device_get((carry.msum, carry.mcount))
@@ -310,11 +316,14 @@ def _log_row(carry, life: Lifecycle, host, greedy, eval_env, to_env, obs_fn, cfg
                  "wall_time": round(life.elapsed(), 3),
                  "train_return": float(np.mean(pend)) if pend else None,
                  "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                 **({"eval_final_distance": float(np.mean(dists))} if dists is not None else {}),
-                 **metric_means(msum, mcount, metric_names)})
+                 **({"eval_final_distance": float(np.mean(dists))}
+                    if dists is not None and "eval_final_distance" in life.log.columns else {}),
+                 **metric_means(msum, mcount, metric_names), **(extra or {})})
     host["pending_returns"] = []
     host["eval_index"] += 1
     host["next_eval"] = (host["env_steps"] // cfg.eval_every + 1) * cfg.eval_every
+    row = life.rows[-1]
+    life.say(f"step {host['env_steps']}: eval return {row['eval_return']} (train return {row['train_return'] or '-'}{say})")
     return carry._replace(msum=metric_zeros(metric_names), mcount=metric_zeros(metric_names))
 
 

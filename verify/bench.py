@@ -379,7 +379,7 @@ def bench_loop(preset: str, dur: Durations, update_every: int = 1, seed: int = 0
     chunks = [chunk / (ts[i + chunk - 1] - ts[i - 1]) for i in range(start, total - chunk + 1, chunk)]
     return {"preset": preset, "update_every": update_every, "env_steps_timed": total - start,
             "env_steps_per_s": (total - start) / window, "window_s": float(window),
-            "env_steps_per_s_chunks": [float(c) for c in chunks], "chunk_steps": chunk, "updates_per_env_step": agent.updates_per_step,
+            "env_steps_per_s_chunks": [float(c) for c in chunks], "chunk_steps": chunk, "updates_per_env_step": agent.cfg.updates_per_step,
             "run_wall_s": wall}
 
 
@@ -437,7 +437,7 @@ def ch3_section(dur: Durations) -> dict:
     out = {}
     for m, a in agents.items():
         kern.rounds(list(keys.values()), (dur.rounds + 1) // 2, m)
-        _progress(f"ch3 loop {m} on {CH3_TASK} (I = {a.updates_per_step})")
+        _progress(f"ch3 loop {m} on {CH3_TASK} (I = {a.cfg.updates_per_step})")
         lp = bench_loop("ch3", dur, agent=a, task=CH3_TASK, metric_names=NAF_METRICS if m == "naf" else METRIC_NAMES)
         kern.rounds(list(keys.values()), dur.rounds // 2, m)
         out[m] = {**lp, "kernel_around_loop": kern.summary(keys[m], m)}
@@ -527,7 +527,7 @@ def ch5_section(dur: Durations) -> dict:
         kern.rounds(items, (dur.rounds + 1) // 2, m)
         d = dataclasses.replace(dur, learning_starts=ls,
                                 loop_steps=dur.ch5_preset_steps if m.startswith("tdm") else dur.ch5_steps)
-        _progress(f"ch5 loop {m} on {CH5_TASK} (I = {a.updates_per_step}): {ls} steps before learning starts, "
+        _progress(f"ch5 loop {m} on {CH5_TASK} (I = {a.cfg.updates_per_step}): {ls} steps before learning starts, "
                   f"{CH5_WARMUP} warm-up, {d.loop_steps} timed")
         kw = {} if m == "ddpg" else {"make_env_fn": lambda s: goals.make_env(CH5_TASK, s), "obs_fn": goals.flat_obs_t}
         lp = bench_loop("ch5", d, agent=a, task=CH5_TASK, metric_names=metrics[m], warmup=CH5_WARMUP,

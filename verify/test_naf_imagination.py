@@ -208,8 +208,6 @@ class CountingNAF:
     health_metrics = NAF.health_metrics
 
     cfg = property(lambda self: self.naf.cfg)
-    batch_size = property(lambda self: self.naf.batch_size)
-    updates_per_step = property(lambda self: self.naf.updates_per_step)
 
     def init(self, key):
         return CountState(self.naf.init(key), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))

@@ -48,7 +48,7 @@ def test_statistics_are_those_of_the_first_rollouts():
     for name, x in (("s", s[:n]), ("a", a[:n]), ("d", s2[:n] - s[:n])):
         np.testing.assert_allclose(st[f"{name}_mean"], x.mean(0), rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(st[f"{name}_std"], x.std(0), rtol=1e-5, atol=1e-5)
-    assert batch["s"].shape == (agent.batch_size, lay.obs_dim) and batch["s_next"].shape == batch["s"].shape
+    assert batch["s"].shape == (agent.cfg.batch_size, lay.obs_dim) and batch["s_next"].shape == batch["s"].shape
     # the update stores the statistics at the first step and keeps them afterwards
     state, _ = agent.update(agent.init(jax.random.PRNGKey(1)), batch)
     np.testing.assert_allclose(state.stats["d_std"], st["d_std"])

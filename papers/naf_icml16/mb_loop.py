@@ -53,7 +53,7 @@ from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
 from common.lifecycle import Checkpoint, Lifecycle
-from common.loop import BASE_COLUMNS, LoopConfig, action_map, evaluate, flat_obs, metric_means, metric_zeros, scan_batches
+from common.loop import BASE_COLUMNS, LoopConfig, action_map, flat_obs, log_row, metric_zeros, scan_batches
 from common.noise import KINDS
 from common.replay import replay_add, replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from common.tvlg import TVLGConfig
@@ -311,9 +311,9 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
     to_env, from_env = action_map(env.action_space), _inverse_action_map(env.action_space)
     obs, _ = env.reset(seed=seed)
     obs_dim, act_dim = int(np.prod(obs_fn(obs).shape)), int(np.prod(env.action_space.shape))
-    m = cfg.imagination_states or agent.batch_size
+    m = cfg.imagination_states or agent.cfg.batch_size
     length = cfg.rollout_length
-    n_upd = agent.updates_per_step * loop.update_every
+    n_upd = agent.cfg.updates_per_step * loop.update_every
     sigma, theta = agent.cfg.noise_sigma, agent.cfg.noise_theta
     fns = make_mb_step_fns(agent, act_dim, tuple(metric_names), cfg.mix_minibatches)
     spec = transition_spec(obs_dim, act_dim)
@@ -485,10 +485,11 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
             a = next_action(ctrl, len(ep.actions), obs)
             check(healthy, a)
         if t >= host["next_eval"] or t == loop.total_steps:
-            carry = _log_row(carry, life, host, fns.greedy, eval_env, to_env, obs_fn, loop, seed, metric_names,
-                             int(imagination_on()))
-            life.say(f"step {t}: eval return {life.rows[-1]['eval_return']} "
-                     f"(train return {life.rows[-1]['train_return'] or '-'}, R_f {host['fict_size']})")
+            carry = log_row(carry, life, host, fns.greedy, eval_env, to_env, obs_fn, loop, seed, metric_names,
+                            {"fictional_size": host["fict_size"], "real_updates": host["real_updates"],
+                             "fictional_updates": host["fictional_updates"], "imagination_on": int(imagination_on()),
+                             "ilqg_episodes": host["ilqg_episodes"], "model_error": host["model_error"]},
+                            say=f", R_f {host['fict_size']}")
         if done:
             if t >= host["next_ckpt"]:
                 host["next_ckpt"] = (t // loop.checkpoint_every + 1) * loop.checkpoint_every
@@ -525,26 +526,6 @@ def run_mb(task: str, seed: int, method: str, model: str, agent_overrides: Mappi
 # ----------------------------------------------------------------------------------------------
 # Logging and checkpoints
 # ----------------------------------------------------------------------------------------------
-
-
-def _log_row(carry, life: Lifecycle, host, greedy, eval_env, to_env, obs_fn, loop, seed, metric_names,
-             imag_on) -> MBCarry:
-    rets, _ = evaluate(eval_env, greedy, carry.agent, loop.eval_episodes, seed + 7919 * (host["eval_index"] + 1),
-                       to_env, obs_fn)
-    msum, mcount = jax.device_get((carry.msum, carry.mcount))
-    pend = host["pending_returns"]
-    life.append({"env_steps": host["env_steps"], "episodes": host["episodes"],
-                 "wall_time": round(life.elapsed(), 3),
-                 "train_return": float(np.mean(pend)) if pend else None,
-                 "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
-                 **metric_means(msum, mcount, metric_names),
-                 "fictional_size": host["fict_size"], "real_updates": host["real_updates"],
-                 "fictional_updates": host["fictional_updates"], "imagination_on": imag_on,
-                 "ilqg_episodes": host["ilqg_episodes"], "model_error": host["model_error"]})
-    host["pending_returns"] = []
-    host["eval_index"] += 1
-    host["next_eval"] = (host["env_steps"] // loop.eval_every + 1) * loop.eval_every
-    return carry._replace(msum=metric_zeros(metric_names), mcount=metric_zeros(metric_names))
 
 
 def _windows_to_arrays(mb: dict) -> dict:

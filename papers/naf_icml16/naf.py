@@ -110,14 +110,6 @@ class NAF:
         return len(self.cfg.hidden) + (1 if self.cfg.bn_layers == "all" else 0)
 
     @property
-    def batch_size(self) -> int:
-        return self.cfg.batch_size
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.cfg.updates_per_step
-
-    @property
     def n_l(self) -> int:
         return self.act_dim * (self.act_dim + 1) // 2
 

@@ -75,14 +75,6 @@ class HER:
         if self.cfg.batch_norm:  # actor_loss's pre-tanh penalty runs the actor without it: refuse, not ignore
             raise ConfigError("HER: DDPGConfig.batch_norm = True is not supported (B.1.3's HER has none)")
 
-    @property
-    def batch_size(self) -> int:
-        return self.cfg.batch_size
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.cfg.updates_per_step
-
     def init(self, key: jax.Array) -> DDPGState:
         return ddpg.init_state(key, self.cfg, self.obs_dim, self.act_dim)
 

@@ -129,14 +129,6 @@ class ModelBased:
     health_metrics = ("model_loss",)
 
     @property
-    def batch_size(self) -> int:
-        return self.cfg.batch_size
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.cfg.updates_per_step
-
-    @property
     def n_stats(self) -> int:
         """N: the replay rows of the random-action rollouts the statistics come from."""
         return self.cfg.norm_rollouts * self.lay.horizon

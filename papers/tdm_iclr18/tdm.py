@@ -79,14 +79,6 @@ class TDM:
             raise ConfigError(f"TDM: max_tau = {self.tdm.max_tau} must be in [0, H - 1 = {self.lay.horizon - 1}]")
 
     @property
-    def batch_size(self) -> int:
-        return self.cfg.batch_size
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.cfg.updates_per_step
-
-    @property
     def critic_out_dim(self) -> int:
         return self.lay.goal_dim
 
