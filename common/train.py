@@ -14,17 +14,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
-from common import runs, tasks
-from common.config import ConfigError, check_replay_capacity, check_seed, replace
+from common import runs, sweep, tasks
+from common.config import ConfigError, check_experiment_flags, check_replay_capacity, check_seed, replace
 from common.ddpg import PRESETS, DDPGConfig, ddpg_config
 from common.experiments import EXPERIMENTS, run_ddpg, split_overrides
 from common.loop import DivergedError, LoopConfig
 from common.sweep import Experiment
+
+USER_ERRORS = (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError)
+"""What a CLI reports as one ``error:`` line with exit code 2 (with OSError: a folder it cannot write)."""
 
 EXPERIMENT = EXPERIMENTS["ddpg_invpendulum"]
 
@@ -68,16 +72,55 @@ def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
          prog: str = "python -m common.train", description: str = __doc__) -> int:
     """Parse ``argv`` and run one DDPG cell of ``experiment``; user errors print one line, exit 2."""
     argv = sys.argv[1:] if argv is None else argv
+    return guarded(lambda: _main(argv, experiment, prog, description))
+
+
+def _main(argv: list[str], experiment: Experiment, prog: str, description: str) -> int:
+    args = tyro.cli(Args, default=_defaults(argv, experiment), args=argv, prog=prog, description=description)
+    check_seed(args.seed)
+    check_replay_capacity(args.loop.replay_capacity, args.agent.batch_size, "--agent.batch-size")
+    run_dir = runs.run_dir(args.runs_root, experiment.paper, experiment.name, args.task, "ddpg", args.seed)
+    agent_over = {f.name: getattr(args.agent, f.name) for f in dataclasses.fields(DDPGConfig)}
+    row = run_ddpg(args.task, args.seed, args.preset, agent_over, args.loop, run_dir, args.resume,
+                   {"paper": experiment.paper, "experiment": experiment.name, "budget": args.budget},
+                   meta={"command": f"{prog} " + " ".join(argv)})
+    plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"DDPG ({args.preset}) on {args.task}, seed {args.seed}")
+    dist = f", final distance to goal {row['eval_final_distance']}" if row.get("eval_final_distance") else ""
+    print(f"final eval return {row.get('eval_return')}{dist} after {row.get('env_steps')} env steps; "
+          f"metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+    return 0
+
+
+@dataclass(frozen=True)
+class RunArgs:
+    """The run flags every chapter CLI shares; its own ``Args`` (a subclass) adds task, method, budget, experiment
+    and the method's config groups."""
+
+    seed: int = 0
+    """Seed of the run (network init, exploration, environment)."""
+    workers: int = 2
+    """Parallel runs for --experiment."""
+    runs_root: Path = Path("runs")
+    """Root of the run folders."""
+    resume: bool = False
+    """Continue the run in its folder from its last checkpoint."""
+
+
+def pre_parse(argv: list[str], args_cls: type, names: tuple[str, ...] = ("method", "task", "budget")) -> argparse.Namespace:
+    """The values of ``--<name>`` in ``argv`` (``args_cls``'s defaults where absent), read before the full parse
+    because the other flags' defaults depend on them."""
+    pre = argparse.ArgumentParser(add_help=False)
+    for name in names:
+        pre.add_argument(f"--{name}", default=getattr(args_cls, name))
+    return pre.parse_known_args(argv)[0]
+
+
+def guarded(body: Callable[[], int]) -> int:
+    """Run a CLI's ``body``: a user error (:data:`USER_ERRORS`, or an OSError writing a run) prints one
+    ``error:`` line and returns 2, a diverged run one ``diverged:`` line and 3; else ``body()``'s code."""
     try:
-        args = tyro.cli(Args, default=_defaults(argv, experiment), args=argv, prog=prog, description=description)
-        check_seed(args.seed)
-        check_replay_capacity(args.loop.replay_capacity, args.agent.batch_size, "--agent.batch-size")
-        run_dir = runs.run_dir(args.runs_root, experiment.paper, experiment.name, args.task, "ddpg", args.seed)
-        agent_over = {f.name: getattr(args.agent, f.name) for f in dataclasses.fields(DDPGConfig)}
-        row = run_ddpg(args.task, args.seed, args.preset, agent_over, args.loop, run_dir, args.resume,
-                       {"paper": experiment.paper, "experiment": experiment.name, "budget": args.budget},
-                       meta={"command": f"{prog} " + " ".join(argv)})
-    except (ConfigError, tasks.UnknownTaskError, runs.RunError) as e:
+        return body()
+    except USER_ERRORS as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except OSError as e:
@@ -86,11 +129,17 @@ def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
     except DivergedError as e:
         print(f"diverged: {e}", file=sys.stderr)
         return 3
-    plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"DDPG ({args.preset}) on {args.task}, seed {args.seed}")
-    dist = f", final distance to goal {row['eval_final_distance']}" if row.get("eval_final_distance") else ""
-    print(f"final eval return {row.get('eval_return')}{dist} after {row.get('env_steps')} env steps; "
-          f"metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
-    return 0
+
+
+def run_experiment(name: str, argv: list[str], experiments: Mapping[str, Experiment], grids_file: str, budget: str,
+                   workers: int, runs_root: Path) -> int:
+    """A chapter CLI's ``--experiment NAME``: the whole named grid through the shared sweep; its cells take their
+    settings from ``grids_file``, so any other run flag in ``argv`` is refused (check_experiment_flags)."""
+    if name not in experiments:
+        raise ConfigError(f"unknown experiment {name!r}; known: {sorted(experiments)}")
+    check_experiment_flags(argv, grids_file)
+    return sweep.main([name, "--budget", budget, "--workers", str(workers), "--runs-root", str(runs_root)],
+                      experiments=experiments)
 
 
 def os_error(e: OSError) -> str:

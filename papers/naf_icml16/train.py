@@ -22,18 +22,15 @@ method does not read, e.g. ``--ddpg.*`` for naf, is an error: :func:`used_groups
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import tyro
 
-from common import runs, sweep, tasks
+from common import runs, tasks
 from common.config import (
     ConfigError,
-    check_experiment_flags,
     check_flag_groups,
     check_replay_capacity,
     check_seed,
@@ -42,9 +39,9 @@ from common.config import (
 )
 from common.ddpg import DDPGConfig, ddpg_config
 from common.experiments import split_overrides
-from common.loop import DivergedError, LoopConfig
+from common.loop import LoopConfig
 from common.report import best_and_episodes_to_within
-from common.train import os_error, plot_curve
+from common.train import RunArgs, guarded, plot_curve, pre_parse, run_experiment
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.experiments import EXPERIMENTS, TASK_VARIANTS, loop_overrides, mb_method, run_mb_one, run_one
 from papers.naf_icml16.hparams import NAFConfig
@@ -56,24 +53,16 @@ GROUPS = ("naf", "ddpg", "mb", "loop")  # the config groups of Args (--naf.*, ..
 
 
 @dataclass(frozen=True)
-class Args:
+class Args(RunArgs):
     task: str = "reacher"
     """One of the ten Table 3.1 domains (python -m common.tasks list)."""
     method: str = "naf"
     """naf, naf_p, ddpg, or an Algorithm 2 method <label>-<model> (e.g. imr-tvlg, ilqg_0.5-true)."""
-    seed: int = 0
-    """Seed of the run (network init, exploration, environment)."""
     budget: str = "local"
     """smoke, local or paper: sets the loop (env steps, evaluation schedule)."""
     experiment: str = ""
     """Run a whole named grid through the shared sweep instead (table_3_2, fig_3_3, sweep_3_3_1);
     its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
-    workers: int = 2
-    """Parallel runs for --experiment."""
-    runs_root: Path = Path("runs")
-    """Root of the run folders."""
-    resume: bool = False
-    """Continue the run in its folder from its last checkpoint."""
     naf: NAFConfig = NAFConfig()
     ddpg: DDPGConfig = DDPGConfig()
     mb: MBNAFConfig = MBNAFConfig()
@@ -83,10 +72,7 @@ class Args:
 
 def _defaults(argv: list[str]) -> Args:
     """Defaults that depend on --method, --task and --budget (pre-parsed)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    for name in ("method", "task", "budget"):
-        pre.add_argument(f"--{name}", default=getattr(Args, name))
-    known, _ = pre.parse_known_args(argv)
+    known = pre_parse(argv, Args)
     mb = None
     if known.method not in hparams.METHODS:
         try:
@@ -119,41 +105,32 @@ def used_groups(method: str) -> tuple[str, ...]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
-        if args.experiment:
-            if args.experiment not in EXPERIMENTS:
-                raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
-            check_experiment_flags(argv, "papers/naf_icml16/experiments.py")
-            return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
-                               "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
-        check_flag_groups(argv, used_groups(args.method), GROUPS, args.method)
-        if args.method not in hparams.METHODS and "mb.model" in given_flags(argv):
-            raise ConfigError(f"--mb.model does not apply to method {args.method!r}: an Algorithm 2 method names its "
-                              "model (<label>-<model>, e.g. imr-tvlg)")
-        check_seed(args.seed)
-        cfg = args.ddpg if args.method == "ddpg" else args.naf
-        check_replay_capacity(args.loop.replay_capacity, cfg.batch_size,
-                              f"--{'ddpg' if args.method == 'ddpg' else 'naf'}.batch-size")
-        over = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-        run_dir = runs.run_dir(args.runs_root, "naf_icml16", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-        record = {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget}
-        meta = {"command": f"{PROG} " + " ".join(argv)}
-        if args.method in hparams.METHODS:
-            row = run_one(args.task, args.seed, args.method, over, args.loop, run_dir, args.resume, record, meta)
-        else:
-            mb = {f.name: getattr(args.mb, f.name) for f in dataclasses.fields(args.mb)}
-            mb.pop("model")  # set by the method name
-            row = run_mb_one(args.task, args.seed, args.method, over, mb, args.loop, run_dir, args.resume, record, meta)
-    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {os_error(e)}", file=sys.stderr)
-        return 2
-    except DivergedError as e:
-        print(f"diverged: {e}", file=sys.stderr)
-        return 3
+    return guarded(lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
+    args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
+    if args.experiment:
+        return run_experiment(args.experiment, argv, EXPERIMENTS, "papers/naf_icml16/experiments.py", args.budget, args.workers,
+                              args.runs_root)
+    check_flag_groups(argv, used_groups(args.method), GROUPS, args.method)
+    if args.method not in hparams.METHODS and "mb.model" in given_flags(argv):
+        raise ConfigError(f"--mb.model does not apply to method {args.method!r}: an Algorithm 2 method names its "
+                          "model (<label>-<model>, e.g. imr-tvlg)")
+    check_seed(args.seed)
+    cfg = args.ddpg if args.method == "ddpg" else args.naf
+    check_replay_capacity(args.loop.replay_capacity, cfg.batch_size,
+                          f"--{'ddpg' if args.method == 'ddpg' else 'naf'}.batch-size")
+    over = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    run_dir = runs.run_dir(args.runs_root, "naf_icml16", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+    record = {"paper": "naf_icml16", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget}
+    meta = {"command": f"{PROG} " + " ".join(argv)}
+    if args.method in hparams.METHODS:
+        row = run_one(args.task, args.seed, args.method, over, args.loop, run_dir, args.resume, record, meta)
+    else:
+        mb = {f.name: getattr(args.mb, f.name) for f in dataclasses.fields(args.mb)}
+        mb.pop("model")  # set by the method name
+        row = run_mb_one(args.task, args.seed, args.method, over, mb, args.loop, run_dir, args.resume, record, meta)
     plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
     m = runs.read_metrics(run_dir / "metrics.csv")
     best, episodes = best_and_episodes_to_within(m["episodes"], m["eval_return"])

@@ -95,8 +95,8 @@ _ROWS = {
 TABLE_4_2_ROWS = tuple(_ROWS)
 # Not a thesis row: Q-Prop with eta = 1 (standard), which keeps Eq. 4.5 unbiased at beta = pi, nu = 0
 # where the conservative eta of the "qprop" row is biased by a wrong critic (issue 18; verify/test_qprop.py::
-# test_qprop_conservative_and_aggressive_eta_are_biased_standard_is_not). A named option beside Table 4.2,
-# in none of its grids.
+# test_qprop_conservative_and_aggressive_eta_are_biased_standard_is_not). A named option beside Table 4.2:
+# qprop_standard-pi is a row of table_4_2's local grid (experiments.LOCAL_TABLE_METHODS), not of its paper grid.
 _EXTRA_ROWS = {"qprop_standard": {**_ROWS["qprop"], "eta": "standard"}}
 METHODS: dict[str, dict] = {
     **{f"{k}-pi": {**v, "beta": "pi"} for k, v in {**_ROWS, **_EXTRA_ROWS}.items()},

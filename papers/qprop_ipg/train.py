@@ -15,23 +15,20 @@ budget (500 "episodes" of 1,000 steps = 100 policy iterations of 5,000), with pr
 Methods (hparams.METHODS): ``<row>-pi`` / ``<row>-rand`` for the rows trpo, qprop, ipg_nu0.2,
 ipg_cv_nu0.2 and ipg_nu1 of Table 4.2 (``-rand``: beta states uniform from the replay, M = the
 batch size), Fig. 4.1a's ipg_beta_rand05000 / rand30000 / last30000 and Fig. 4.1b's ipg_nu1-ou;
-qprop_standard-pi / -rand: Q-Prop with eta = 1 (not a thesis row, in no grid; README.md).
+qprop_standard-pi / -rand: Q-Prop with eta = 1 (not a thesis row; qprop_standard-pi is in table_4_2's local grid; README.md).
 ``--ipg.*`` and ``--loop.*`` override single fields; ``--resume`` continues a killed run.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import tyro
 
-from common import runs, sweep, tasks
-from common.config import ConfigError, check_experiment_flags, check_seed, given_flags, replace, to_dict
-from common.loop import DivergedError
-from common.train import os_error, plot_curve
+from common import runs, tasks
+from common.config import ConfigError, check_seed, given_flags, replace, to_dict
+from common.train import RunArgs, guarded, plot_curve, pre_parse, run_experiment
 from papers.qprop_ipg import hparams
 from papers.qprop_ipg.experiments import EXPERIMENTS, LOCAL, PAPER, SMOKE, TASKS, run_one, split
 from papers.qprop_ipg.hparams import IPGConfig
@@ -47,34 +44,23 @@ CRITIC_FIELDS = ("critic_hidden", "critic_lr", "critic_batch", "critic_tau", "re
 
 
 @dataclass(frozen=True)
-class Args:
+class Args(RunArgs):
     task: str = "HalfCheetah-v5"
     """A chapter-4 task: HalfCheetah-v5, Ant-v5, Walker2d-v5, Humanoid-v5 (Table 4.2; others of common.tasks work too)."""
     method: str = "qprop-pi"
     """An IPG-family member of hparams.METHODS (e.g. trpo-pi, qprop-pi, ipg_nu0.2-rand, ipg_cv_nu0.2-pi, ipg_nu1-pi)."""
-    seed: int = 0
-    """Seed of the run (network init, exploration, environment)."""
     budget: str = "local"
     """smoke, local or paper: total env steps and the evaluation schedule."""
     experiment: str = ""
     """Run a whole named grid through the shared sweep instead (table_4_2, fig_4_1a, fig_4_1b, fig_4_2);
     its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
-    workers: int = 2
-    """Parallel runs for --experiment."""
-    runs_root: Path = Path("runs")
-    """Root of the run folders."""
-    resume: bool = False
-    """Continue the run in its folder from its last checkpoint."""
     ipg: IPGConfig = IPGConfig()
     loop: BatchLoopConfig = BatchLoopConfig()
 
 
 def _defaults(argv: list[str]) -> Args:
     """Defaults that depend on --task, --method and --budget (pre-parsed)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    for name in ("method", "task", "budget"):
-        pre.add_argument(f"--{name}", default=getattr(Args, name))
-    known, _ = pre.parse_known_args(argv)
+    known = pre_parse(argv, Args)
     if known.method not in hparams.METHODS:
         raise ConfigError(f"unknown chapter-4 method {known.method!r}; known: {sorted(hparams.METHODS)}")
     tasks.spec(known.task)  # an unknown task lists the known ones
@@ -110,35 +96,26 @@ def total_steps_note(loop: BatchLoopConfig, cfg: IPGConfig) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
-        if args.experiment:
-            if args.experiment not in EXPERIMENTS:
-                raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
-            check_experiment_flags(argv, "papers/qprop_ipg/experiments.py")
-            return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
-                               "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
-        check_critic_flags(argv, args.method, args.ipg)
-        check_seed(args.seed)
-        if args.task not in TASKS:
-            print(f"note: {args.task} is not a Table 4.2 task ({', '.join(TASKS)}); IPGConfig defaults apply "
-                  "where A.4.1 gives no per-domain value", file=sys.stderr)
-        if note := total_steps_note(args.loop, args.ipg):
-            print(f"note: {note}", file=sys.stderr)
-        run_dir = runs.run_dir(args.runs_root, "qprop_ipg", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-        row = run_one(args.task, args.method, args.seed, {"ipg": to_dict(args.ipg), "loop": to_dict(args.loop),
-                                                          "agent": {}}, run_dir, args.resume,
-                      {"paper": "qprop_ipg", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
-                      meta={"command": f"{PROG} " + " ".join(argv)})
-    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {os_error(e)}", file=sys.stderr)
-        return 2
-    except DivergedError as e:
-        print(f"diverged: {e}", file=sys.stderr)
-        return 3
+    return guarded(lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
+    args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
+    if args.experiment:
+        return run_experiment(args.experiment, argv, EXPERIMENTS, "papers/qprop_ipg/experiments.py", args.budget, args.workers,
+                              args.runs_root)
+    check_critic_flags(argv, args.method, args.ipg)
+    check_seed(args.seed)
+    if args.task not in TASKS:
+        print(f"note: {args.task} is not a Table 4.2 task ({', '.join(TASKS)}); IPGConfig defaults apply "
+              "where A.4.1 gives no per-domain value", file=sys.stderr)
+    if note := total_steps_note(args.loop, args.ipg):
+        print(f"note: {note}", file=sys.stderr)
+    run_dir = runs.run_dir(args.runs_root, "qprop_ipg", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+    row = run_one(args.task, args.method, args.seed, {"ipg": to_dict(args.ipg), "loop": to_dict(args.loop),
+                                                      "agent": {}}, run_dir, args.resume,
+                  {"paper": "qprop_ipg", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                  meta={"command": f"{PROG} " + " ".join(argv)})
     plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
     print(f"eval return {row.get('eval_return')} (train return {row.get('train_return')}) after "
           f"{row.get('env_steps')} env steps; metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")

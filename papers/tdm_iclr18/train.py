@@ -22,7 +22,6 @@ those of fig_5_2's cell of the method at the budget, so it reproduces the grid's
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -31,11 +30,11 @@ from pathlib import Path
 
 import tyro
 
-from common import runs, sweep, tasks
-from common.config import ConfigError, check_experiment_flags, check_flag_groups, check_replay_capacity, check_seed, replace
+from common import runs, sweep
+from common.config import ConfigError, check_flag_groups, check_replay_capacity, check_seed, replace
 from common.ddpg import DDPGConfig, ddpg_config
-from common.loop import DivergedError, LoopConfig
-from common.train import os_error
+from common.loop import LoopConfig
+from common.train import RunArgs, guarded, pre_parse, run_experiment
 from papers.tdm_iclr18 import hparams
 from papers.tdm_iclr18.experiments import ALGOS, EXPERIMENTS, TASKS, run_one, single_run_overrides, split
 from papers.tdm_iclr18.her import HERConfig, her_configs
@@ -52,24 +51,16 @@ USED_GROUPS = {"tdm": ("tdm", "ddpg", "loop"), "ddpg": ("ddpg", "loop"), "model_
 
 
 @dataclass(frozen=True)
-class Args:
+class Args(RunArgs):
     task: str = "reacher7dof"
     """One of the five chapter-5 tasks: reacher7dof, pusher2d, cheetah_vel, ant_pos, ant_posvel."""
     method: str = "tdm"
     """tdm, ddpg, model_based, her or ddpg_sparse."""
-    seed: int = 0
-    """Seed of the run (network init, exploration, environment)."""
     budget: str = "local"
     """smoke, local or paper: the loop (env steps, evaluation schedule) and the budget's TDM settings."""
     experiment: str = ""
     """Run a whole named grid through the shared sweep instead (fig_5_2, fig_5_3a, fig_5_3b, fig_b_1);
     its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
-    workers: int = 2
-    """Parallel runs for --experiment."""
-    runs_root: Path = Path("runs")
-    """Root of the run folders."""
-    resume: bool = False
-    """Continue the run in its folder from its last checkpoint."""
     threads: int = 1
     """CPU threads of a single run's XLA and BLAS (sweep.thread_env, what each sweep worker gets; set before JAX starts
     its backend); 0 leaves the environment's XLA_FLAGS alone. The demo was measured with 1 (README), as the sweep runs
@@ -84,10 +75,7 @@ class Args:
 def _defaults(argv: list[str]) -> Args:
     """Defaults that depend on --task, --method and --budget (pre-parsed): those of fig_5_2's cell of the method at the
     budget (the budget's loop; for tdm its I and Eq. 5.8 candidates, for model_based its smoke sizes)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    for name in ("method", "task", "budget"):
-        pre.add_argument(f"--{name}", default=getattr(Args, name))
-    known, _ = pre.parse_known_args(argv)
+    known = pre_parse(argv, Args)
     if known.method not in ALGOS:
         raise ConfigError(f"unknown method {known.method!r}; known: {list(ALGOS)}")
     if known.task not in TASKS:
@@ -121,41 +109,32 @@ def _fields(cfg) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    return guarded(lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
+    args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
+    if args.experiment:
+        return run_experiment(args.experiment, argv, EXPERIMENTS, "papers/tdm_iclr18/experiments.py", args.budget, args.workers,
+                              args.runs_root)
+    check_flag_groups(argv, USED_GROUPS[args.method], GROUPS, args.method)
+    check_seed(args.seed)
+    if args.threads < 0:
+        raise ConfigError(f"--threads {args.threads}: must be >= 0 (0 = leave XLA_FLAGS as set)")
+    if args.method != "model_based":  # (mb.run_mb: the replay holds its normalization rollouts, well above a batch)
+        check_replay_capacity(args.loop.replay_capacity, args.ddpg.batch_size, "--ddpg.batch-size")
+    run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+    parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb),
+             "her": _fields(args.her)}
+    saved = {k: os.environ.get(k) for k in sweep.thread_env(1)}
+    if args.threads:
+        os.environ.update(sweep.thread_env(args.threads))
     try:
-        args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
-        if args.experiment:
-            if args.experiment not in EXPERIMENTS:
-                raise ConfigError(f"unknown experiment {args.experiment!r}; known: {sorted(EXPERIMENTS)}")
-            check_experiment_flags(argv, "papers/tdm_iclr18/experiments.py")
-            return sweep.main([args.experiment, "--budget", args.budget, "--workers", str(args.workers),
-                               "--runs-root", str(args.runs_root)], experiments=EXPERIMENTS)
-        check_flag_groups(argv, USED_GROUPS[args.method], GROUPS, args.method)
-        check_seed(args.seed)
-        if args.threads < 0:
-            raise ConfigError(f"--threads {args.threads}: must be >= 0 (0 = leave XLA_FLAGS as set)")
-        if args.method != "model_based":  # (mb.run_mb: the replay holds its normalization rollouts, well above a batch)
-            check_replay_capacity(args.loop.replay_capacity, args.ddpg.batch_size, "--ddpg.batch-size")
-        run_dir = runs.run_dir(args.runs_root, "tdm_iclr18", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-        parts = {"tdm": _fields(args.tdm), "agent": _fields(args.ddpg), "mb": _fields(args.mb),
-                 "her": _fields(args.her)}
-        saved = {k: os.environ.get(k) for k in sweep.thread_env(1)}
-        if args.threads:
-            os.environ.update(sweep.thread_env(args.threads))
-        try:
-            row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
-                          {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
-                          meta={"command": f"{PROG} " + " ".join(argv)})
-        finally:
-            _restore(saved)
-    except (ConfigError, tasks.UnknownTaskError, runs.RunError, sweep.SweepError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {os_error(e)}", file=sys.stderr)
-        return 2
-    except DivergedError as e:
-        print(f"diverged: {e}", file=sys.stderr)
-        return 3
+        row = run_one(args.task, args.seed, args.method, parts, args.loop, run_dir, args.resume,
+                      {"paper": "tdm_iclr18", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                      meta={"command": f"{PROG} " + " ".join(argv)})
+    finally:
+        _restore(saved)
     plot_distance(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
     print(f"final distance to the goal {row.get('eval_final_distance')} (eval return {row.get('eval_return')}) "
           f"after {row.get('env_steps')} env steps; metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
