@@ -104,6 +104,19 @@ def scan_updates(agent: Agent, metric_names: tuple[str, ...], carry, replay: Rep
     return scan_batches(agent, metric_names, carry._replace(key=key), batches)
 
 
+def explore_action(agent: Agent, carry, obs: jax.Array, random: bool, act_dim: int):
+    """An exploring step's action: uniform in [-1, 1]^act_dim while ``random`` (the loop's ``random_steps``), else
+    the agent's noisy action; returns ``(carry with the agent state and key advanced, action)``. Traced inside a
+    compiled call (this loop's and Algorithm 2's)."""
+    st, key = carry.agent, carry.key
+    if random:
+        key, sub = jax.random.split(key)
+        a = jax.random.uniform(sub, (act_dim,), jnp.float32, -1.0, 1.0)
+    else:
+        st, a = agent.act(st, obs, True)
+    return carry._replace(agent=st, key=key), a
+
+
 def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):
     """The compiled calls of the loop; ``n_updates`` and ``random`` are static (few variants).
 
@@ -122,15 +135,9 @@ def make_step_fns(agent: Agent, act_dim: int, metric_names: tuple[str, ...]):
         return scan_updates(agent, metric_names, carry, replay, n_updates)._replace(replay=None)
 
     def act(carry: Carry, obs: jax.Array, random: bool, new_episode: bool) -> tuple[Carry, jax.Array]:
-        st, key = carry.agent, carry.key
         if new_episode:
-            st = agent.episode_start(st)
-        if random:
-            key, sub = jax.random.split(key)
-            a = jax.random.uniform(sub, (act_dim,), jnp.float32, -1.0, 1.0)
-        else:
-            st, a = agent.act(st, obs, True)
-        return carry._replace(agent=st, key=key), a
+            carry = carry._replace(agent=agent.episode_start(carry.agent))
+        return explore_action(agent, carry, obs, random, act_dim)
 
     def update_act(carry, replay, obs, n_updates, random):
         carry, a = act(update(carry, replay, n_updates), obs, random, False)

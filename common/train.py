@@ -98,6 +98,9 @@ class RunArgs:
 
     seed: int = 0
     """Seed of the run (network init, exploration, environment)."""
+    experiment: str = ""
+    """Run a whole named grid of the chapter through the shared sweep instead (``python -m common.sweep --list``);
+    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     workers: int = 2
     """Parallel runs for --experiment."""
     runs_root: Path = Path("runs")

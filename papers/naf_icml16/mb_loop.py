@@ -53,7 +53,7 @@ from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
 from common.lifecycle import Checkpoint, Lifecycle
-from common.loop import BASE_COLUMNS, LoopConfig, action_map, flat_obs, log_row, metric_zeros, scan_batches
+from common.loop import BASE_COLUMNS, LoopConfig, action_map, explore_action, flat_obs, log_row, metric_zeros, scan_batches
 from common.noise import KINDS
 from common.replay import replay_add, replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from common.tvlg import TVLGConfig
@@ -243,13 +243,7 @@ def make_mb_step_fns(agent, act_dim: int, metric_names: tuple[str, ...], mix: bo
         return out, out.healthy
 
     def act(carry: MBCarry, obs, random: bool):
-        st, key = carry.agent, carry.key
-        if random:
-            key, sub = jax.random.split(key)
-            a = jax.random.uniform(sub, (act_dim,), jnp.float32, -1.0, 1.0)
-        else:
-            st, a = agent.act(st, obs, True)
-        return carry._replace(agent=st, key=key), a
+        return explore_action(agent, carry, obs, random, act_dim)
 
     store_j = jax.jit(replay_add, donate_argnums=0)
     batch_j = jax.jit(replay_add_batch, donate_argnums=0)

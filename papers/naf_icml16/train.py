@@ -60,9 +60,6 @@ class Args(RunArgs):
     """naf, naf_p, ddpg, or an Algorithm 2 method <label>-<model> (e.g. imr-tvlg, ilqg_0.5-true)."""
     budget: str = "local"
     """smoke, local or paper: sets the loop (env steps, evaluation schedule)."""
-    experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (table_3_2, fig_3_3, sweep_3_3_1);
-    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     naf: NAFConfig = NAFConfig()
     ddpg: DDPGConfig = DDPGConfig()
     mb: MBNAFConfig = MBNAFConfig()

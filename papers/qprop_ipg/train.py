@@ -51,9 +51,6 @@ class Args(RunArgs):
     """An IPG-family member of hparams.METHODS (e.g. trpo-pi, qprop-pi, ipg_nu0.2-rand, ipg_cv_nu0.2-pi, ipg_nu1-pi)."""
     budget: str = "local"
     """smoke, local or paper: total env steps and the evaluation schedule."""
-    experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (table_4_2, fig_4_1a, fig_4_1b, fig_4_2);
-    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     ipg: IPGConfig = IPGConfig()
     loop: BatchLoopConfig = BatchLoopConfig()
 

@@ -58,9 +58,6 @@ class Args(RunArgs):
     """tdm, ddpg, model_based, her or ddpg_sparse."""
     budget: str = "local"
     """smoke, local or paper: the loop (env steps, evaluation schedule) and the budget's TDM settings."""
-    experiment: str = ""
-    """Run a whole named grid through the shared sweep instead (fig_5_2, fig_5_3a, fig_5_3b, fig_b_1);
-    its cells take their settings from the grid, so only --budget, --workers and --runs-root apply."""
     threads: int = 1
     """CPU threads of a single run's XLA and BLAS (sweep.thread_env, what each sweep worker gets; set before JAX starts
     its backend); 0 leaves the environment's XLA_FLAGS alone. The demo was measured with 1 (README), as the sweep runs
