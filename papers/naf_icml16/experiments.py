@@ -85,11 +85,18 @@ def base_task(name: str) -> tuple[str, dict]:
     return TASK_VARIANTS.get(name, (name, {}))
 
 
+# Issue 17's candidate batch-norm fixes as method options: batch norm on hidden-layer inputs only, V'(s') with batch
+# statistics (of s' alone, or of one forward over [s; s']), mixed real/imagined minibatches (10:1).
+_BN_FIX_OPTIONS = {"bnhidden": {"bn_layers": "hidden"}, "bntrain": {"bn_target_mode": "train"},
+                   "bnjoint": {"bn_target_mode": "joint"}, "mix": {"mix_minibatches": True}}
+
+
 def mb_method(name: str) -> tuple[str, str, dict, dict]:
     """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides, NAFConfig overrides)`` of an Algorithm 2
     method name ``<base>[-<option>...]``: base ``naf`` (NAF alone with the model-based hyperparameters, Table
     3.3's "-") or ``<label>-<model>`` (e.g. ``imr-tvlg``, ``ilqg_0.5-true``); options ``off<N>`` (imagination
-    switched off after N episodes, 3.3.3), ``bn0`` (batch norm off, against 3.3.2's fixed "on") and, for TVLG,
+    switched off after N episodes, 3.3.3), ``bn0`` (batch norm off, against 3.3.2's fixed "on"), the batch-norm
+    fixes of issue 17 (``bnhidden``, ``bntrain``, ``bnjoint``, ``mix``: :data:`_BN_FIX_OPTIONS`) and, for TVLG,
     ``gmm`` (Levine & Abbeel 2014's GMM prior on the fit, ``common.tvlg``; ours, not in the thesis)."""
     from common.tvlg import TVLGConfig
     from papers.naf_icml16.imagination import MODELS
@@ -109,10 +116,13 @@ def mb_method(name: str) -> tuple[str, str, dict, dict]:
             mb["imagination_off_episode"] = int(o[3:])
         elif o == "bn0":
             agent["batch_norm"] = False
+        elif o in _BN_FIX_OPTIONS:  # issue 17's candidate batch-norm fixes (NAFConfig / MBNAFConfig options)
+            (mb if o == "mix" else agent).update(_BN_FIX_OPTIONS[o])
         elif o == "gmm" and model == "tvlg":  # ("naf" runs model "true")
             mb["tvlg"] = TVLGConfig(prior="gmm")
         else:
-            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0, gmm (TVLG only)")
+            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0, "
+                              f"{', '.join(_BN_FIX_OPTIONS)}, gmm (TVLG only)")
     return label, model, mb, agent
 
 
@@ -269,6 +279,21 @@ _FIG_3_4_GRIDS = {
                                   for t in ("reacher_single", "gripper_single")},
                   exclude=(("gripper_single", "ilqg_0.5-true"), ("gripper_single", "imr_ilqg_0.5-true"))),
 }
+# Issue 17 item 1: plain batch-normed NAF (Algorithm 2's "naf" cell of fig_3_4: 3.3.2's fixed batch norm, the
+# model-based hyperparameters, no model) with each candidate fix, the batch-norm diagnostics logged in every run.
+# Local: fig_3_4's 200 episodes of the single-target reacher (30,000 steps, 150,000 updates; the unfixed runs'
+# q_mean turned positive at 57k-90k updates).
+BN_FIX_METHODS = ("naf", "naf-bnhidden", "naf-bntrain", "naf-bnjoint")
+_DIAG_BN = {"agent.bn_diagnostics": True}
+_DIAG_BN_GRIDS = {
+    "smoke": Grid(("reacher_single",), BN_FIX_METHODS, (0,), overrides={**_MB_SMOKE, **_DIAG_BN}),
+    "local": Grid(("reacher_single",), BN_FIX_METHODS, LOCAL_SEEDS, overrides=_DIAG_BN,
+                  task_overrides={"reacher_single": {**loop_overrides("local", "reacher_single"), "loop.eval_every": 500,
+                                                     **_episodes("reacher_single", 200)}}),
+    "paper": Grid(("reacher_single",), BN_FIX_METHODS, (0, 1, 2, 3, 4), overrides=_DIAG_BN,
+                  task_overrides={"reacher_single": {**loop_overrides("paper", "reacher_single"),
+                                                     **_episodes("reacher_single", 1_000)}}),
+}
 # Table 3.3: true dynamics, MPC exploration (3.3.2 "we therefore run iLQG with replanning"; replanning
 # every 10 steps over a 20-step plan: ours, the thesis gives neither). Local: the two cheapest columns ("-" and
 # "ImR") on the random-target reacher, batch norm off (with it on, fig_3_4's imagination runs' Q diverged within
@@ -323,6 +348,11 @@ EXPERIMENTS = {
         grids=_FIG_3_4_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
         description="Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF vs iLQG mixing vs "
                     "imagination rollouts (true, TVLG, NN models)"),
+    "diag_bn": Experiment(
+        name="diag_bn", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
+        grids=_DIAG_BN_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
+        description="Issue 17: plain batch-normed NAF (Algorithm 2, no model) with the candidate batch-norm fixes "
+                    "(hidden-layer BN, V'(s') in train / joint mode), BN diagnostics logged"),
     "fig_3_7": Experiment(
         name="fig_3_7", paper="naf_icml16", run_fn="papers.naf_icml16.async_naf:run_cell",
         grids=_FIG_3_7_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.7"),
