@@ -330,14 +330,24 @@ def rollout(system: System, s0: Any, policy: Callable[[int, Any], np.ndarray], h
     states, actions, rewards = [s0], [], []
     s = s0
     for t in range(horizon):
-        a = np.asarray(policy(t, s), np.float64)
-        if system.action_bounds is not None:
-            a = np.clip(a, *system.action_bounds)
-        rewards.append(float(system.reward(s, a)))
-        s = system.step(s, a)
-        states.append(s)
-        actions.append(a)
-    term = float(system.terminal_reward(s)) if system.terminal_reward is not None else 0.0
+        s = _record_step(system, s, np.asarray(policy(t, s), np.float64), states, actions, rewards)
+    return _trajectory(system, states, actions, rewards)
+
+
+def _record_step(system: System, s: Any, a: np.ndarray, states: list, actions: list, rewards: list) -> Any:
+    """One true step from ``s`` with ``a`` clipped to the bounds; appends ``s'``, ``a``, ``r(s, a)``; returns ``s'``."""
+    if system.action_bounds is not None:
+        a = np.clip(a, *system.action_bounds)
+    rewards.append(float(system.reward(s, a)))
+    s = system.step(s, a)
+    states.append(s)
+    actions.append(a)
+    return s
+
+
+def _trajectory(system: System, states: list, actions: list, rewards: list) -> Trajectory:
+    """The recorded steps as a :class:`Trajectory`, with the terminal reward of the last state."""
+    term = float(system.terminal_reward(states[-1])) if system.terminal_reward is not None else 0.0
     return Trajectory(np.stack([np.asarray(x, np.float64) for x in states]), np.stack(actions),
                       np.asarray(rewards), term)
 
@@ -556,19 +566,11 @@ def mpc(system: System, s0: Any, plan: np.ndarray, steps: int, cfg: MPCConfig) -
         replans += 1
         n = min(cfg.replan_every, steps - t, plan.shape[0])
         for j in range(n):
-            a = controller_action(res.controller, j, s, system.difference)
-            if system.action_bounds is not None:
-                a = np.clip(a, *system.action_bounds)
-            rewards.append(float(system.reward(s, a)))
-            s = system.step(s, a)
-            states.append(s)
-            actions.append(a)
+            s = _record_step(system, s, controller_action(res.controller, j, s, system.difference), states, actions, rewards)
         t += n
         done = res.trajectory.actions
         plan = np.concatenate([done[n:], np.repeat(done[-1:], n, axis=0)])
-    term = float(system.terminal_reward(s)) if system.terminal_reward is not None else 0.0
-    traj = Trajectory(np.stack([np.asarray(x, np.float64) for x in states]), np.stack(actions), np.asarray(rewards), term)
-    return MPCResult(traj, replans)
+    return MPCResult(_trajectory(system, states, actions, rewards), replans)
 
 
 def chained_quadratize(transition_rewards: Callable, s: Any, a: np.ndarray, s1: Any, A: np.ndarray, B: np.ndarray,

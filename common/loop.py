@@ -297,8 +297,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
         if t >= host["next_eval"] or t == cfg.total_steps:
             carry = log_row(carry, life, host, greedy, eval_env, to_env, obs_fn, cfg, seed, metric_names)
         if done:
-            if t >= host["next_ckpt"]:
-                host["next_ckpt"] = (t // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            if checkpoint_due(host, t, cfg.checkpoint_every):
                 save()
             if t < cfg.total_steps:
                 obs, _ = env.reset()
@@ -332,6 +331,16 @@ def log_row(carry, life: Lifecycle, host: dict, greedy, eval_env, to_env, obs_fn
     row = life.rows[-1]
     life.say(f"step {host['env_steps']}: eval return {row['eval_return']} (train return {row['train_return'] or '-'}{say})")
     return carry._replace(msum=metric_zeros(metric_names), mcount=metric_zeros(metric_names))
+
+
+def checkpoint_due(host: dict, t: int, every: int) -> bool:
+    """Whether the episode boundary at env step ``t`` saves a checkpoint: the first boundary at or past
+    ``host["next_ckpt"]``, which then moves to the next multiple of ``every`` after ``t``. Shared by this loop
+    and chapter 3's Algorithm 2."""
+    if t < host["next_ckpt"]:
+        return False
+    host["next_ckpt"] = (t // every + 1) * every
+    return True
 
 
 def metric_zeros(names) -> dict:

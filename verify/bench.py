@@ -59,6 +59,7 @@ import platform
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -448,16 +449,26 @@ def ch3_section(dur: Durations) -> dict:
     return out
 
 
+def _cells(res: dict, cols: list) -> Callable[[Callable[[dict], str]], list[str]]:
+    """``g(f)``: one table row's cells, ``f(res[c])`` for each column ``c`` of ``cols``."""
+    return lambda f: [f(res[c]) for c in cols]
+
+
+def _chunks_cell(r: dict, digits: int = 0) -> str:
+    """The loop's env steps/s over its chunks: median (min-max)."""
+    c = r["env_steps_per_s_chunks"]
+    return f"{_median(c):.{digits}f} ({min(c):.{digits}f}-{max(c):.{digits}f})"
+
+
 def print_ch3(res: dict) -> None:
     ms = list(res)
-    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    g = _cells(res, ms)
     rows = [
         ["networks, batch", *g(lambda r: f"{r['kernel']['hidden']}, {r['kernel']['batch']}")],
         ["updates per env step (I)", *g(lambda r: f"{r['updates_per_env_step']}")],
         ["env steps/s, full loop after learning starts", *g(lambda r: f"{r['env_steps_per_s']:.0f}")],
         [f"  same, {next(iter(res.values()))['chunk_steps']}-step chunks: median (min-max)",
-         *g(lambda r: "{:.0f} ({:.0f}-{:.0f})".format(
-            _median(r["env_steps_per_s_chunks"]), min(r["env_steps_per_s_chunks"]), max(r["env_steps_per_s_chunks"])))],
+         *g(_chunks_cell)],
         ["us per update, update scan alone", *g(lambda r: f"{r['kernel']['us_per_update']:.0f}")],
         ["FLOPs per update (update_flops)", *g(lambda r: f"{r['kernel']['flops_per_update'] / 1e6:.1f} M")],
         ["achieved GFLOP/s, update scan", *g(lambda r: f"{r['kernel']['gflops']:.1f}")],
@@ -563,7 +574,7 @@ def _eval_share(r: dict) -> float:
 
 def print_ch5(res: dict) -> None:
     ms = list(res)
-    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    g = _cells(res, ms)
     rows = [
         ["networks, batch", *g(lambda r: f"{r['kernel']['hidden']}, {r['kernel']['batch']}")],
         ["updates per env step (I)", *g(lambda r: f"{r['updates_per_env_step']}")],
@@ -571,9 +582,7 @@ def print_ch5(res: dict) -> None:
         ["env steps timed (after learning starts + warm-up)", *g(lambda r: f"{r['env_steps_timed']}")],
         ["env steps/s, full loop after learning starts", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
         ["  same, chunks: median (min-max) [chunk steps]",
-         *g(lambda r: "{:.1f} ({:.1f}-{:.1f}) [{}]".format(
-            _median(r["env_steps_per_s_chunks"]), min(r["env_steps_per_s_chunks"]), max(r["env_steps_per_s_chunks"]),
-            r["chunk_steps"]))],
+         *g(lambda r: f"{_chunks_cell(r, 1)} [{r['chunk_steps']}]")],
         ["us per update, update scan alone", *g(lambda r: f"{r['kernel']['us_per_update']:.0f}")],
         ["FLOPs per update (update_flops)", *g(lambda r: f"{r['kernel']['flops_per_update'] / 1e6:.1f} M")],
         ["achieved GFLOP/s, update scan", *g(lambda r: f"{r['kernel']['gflops']:.1f}")],
@@ -629,7 +638,7 @@ def ch4_section(dur: Durations) -> dict:
 
 def print_ch4(res: dict) -> None:
     ms = list(res)
-    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    g = _cells(res, ms)
     rows = [
         ["env steps per iteration (batch)", *g(lambda r: f"{r['batch_size']}")],
         ["critic Adam steps per iteration", *g(lambda r: f"{r['critic_steps']}")],
@@ -742,7 +751,7 @@ def tvlg_fit_times(dur: Durations) -> dict:
 def print_ch3mb(res: dict) -> None:
     fit = res.get("tvlg_fit")
     ms = [m for m in res if m != "tvlg_fit"]
-    g = lambda f: [f(res[m]) for m in ms]  # noqa: E731
+    g = _cells(res, ms)
     rows = [["env steps/s (imagination on)", *g(lambda r: f"{r['env_steps_per_s']:.1f}")],
             ["ms per env step", *g(lambda r: f"{1e3 * r['s_per_env_step']:.0f}")],
             ["NAF updates per env step (learning on)", *g(lambda r: f"{r['updates_per_env_step']:.1f}")]]
@@ -801,7 +810,7 @@ def ilqg_section(dur: Durations) -> dict:
 
 def print_ilqg(res: dict) -> None:
     ts = [n for n in res if not n.startswith("plan_")]
-    g = lambda f: [f(res[n]) for n in ts]  # noqa: E731
+    g = _cells(res, ts)
     rows = [["tangent dim + action dim", *g(lambda r: f"{r['tangent']} + {r['act_dim']}")],
             ["reward reads the state before the step", *g(lambda r: "yes" if r["reads_state"] else "no")],
             ["ms: one simulate step (baseline)", *g(lambda r: f"{1e3 * r['step_s']:.2f}")],
@@ -830,13 +839,12 @@ def _table(title: str, header: list[str], rows: list[list[str]], note: str = "")
 
 def print_loop(res: dict) -> None:
     ps = list(res)
-    g = lambda f: [f(res[p]) for p in ps]  # noqa: E731
+    g = _cells(res, ps)
     rows = [
         ["network (actor / critic), batch", *g(lambda r: f"{r['kernel']['hidden']}, {r['kernel']['batch']}")],
         ["env steps/s, full loop after learning starts", *g(lambda r: f"{r['env_steps_per_s']:.0f}")],
         [f"  same, {next(iter(res.values()))['chunk_steps']}-step chunks: median (min-max)",
-         *g(lambda r: "{:.0f} ({:.0f}-{:.0f})".format(
-            _median(r["env_steps_per_s_chunks"]), min(r["env_steps_per_s_chunks"]), max(r["env_steps_per_s_chunks"])))],
+         *g(_chunks_cell)],
         ["updates per env step", *g(lambda r: f"{r['updates_per_env_step']}")],
         ["updates/s, update scan alone", *g(lambda r: f"{r['kernel']['updates_per_s']:.0f}")],
         ["us per update, update scan alone", *g(lambda r: f"{r['kernel']['us_per_update']:.0f}")],
@@ -979,24 +987,12 @@ def main(argv: list[str] | None = None) -> dict:
     if fused:
         out["update_every"] = {str(k): v for k, v in fused.items()}
         print_cleanrl(res, fused, out["kernels"])
-    if "tasks" in sections:
-        out["tasks"] = tasks_section(dur)
-        print_tasks(out["tasks"])
-    if "ch3" in sections:
-        out["ch3"] = ch3_section(dur)
-        print_ch3(out["ch3"])
-    if "ch5" in sections:
-        out["ch5"] = ch5_section(dur)
-        print_ch5(out["ch5"])
-    if "ch4" in sections:
-        out["ch4"] = ch4_section(dur)
-        print_ch4(out["ch4"])
-    if "ch3mb" in sections:
-        out["ch3mb"] = ch3mb_section(dur)
-        print_ch3mb(out["ch3mb"])
-    if "ilqg" in sections:
-        out["ilqg"] = ilqg_section(dur)
-        print_ilqg(out["ilqg"])
+    for name, measure, show in (("tasks", tasks_section, print_tasks), ("ch3", ch3_section, print_ch3),
+                                ("ch5", ch5_section, print_ch5), ("ch4", ch4_section, print_ch4),
+                                ("ch3mb", ch3mb_section, print_ch3mb), ("ilqg", ilqg_section, print_ilqg)):
+        if name in sections:
+            out[name] = measure(dur)
+            show(out[name])
 
     out["runtime_s"] = time.perf_counter() - t_start
     out["load_avg_1m_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None

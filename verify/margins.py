@@ -48,17 +48,29 @@ class Case:
     what: str
 
 
+def loop_config(base: dict | None = None, **kw):
+    """A ``LoopConfig`` with the fields ``base``, then ``kw``, and no progress lines (every test run's)."""
+    from common.config import replace
+    from common.loop import LoopConfig
+
+    return replace(LoopConfig(), {"progress_every_s": 0.0, **(base or {}), **kw})
+
+
+def run_case(case: str, seed: int, d: Path) -> tuple[dict, dict]:
+    """Run ``case``'s ``seed`` into the folder ``d``: its metrics columns and the statistics its assertion reads."""
+    from common import runs
+
+    CASES[case].run(seed, d)
+    m = runs.read_metrics(d / "metrics.csv")
+    return m, CASES[case].stats(m)
+
+
 # ----------------------------------------------------------------------------- DDPG, InvertedPendulum-v5
 DDPG_TASK = "InvertedPendulum-v5"
 
 
 def ddpg_loop(**kw):
-    from common.config import replace
-    from common.loop import LoopConfig
-
-    base = dict(total_steps=6000, learning_starts=500, eval_every=1000, eval_episodes=5, checkpoint_every=1000,
-                progress_every_s=0.0)
-    return replace(LoopConfig(), {**base, **kw})
+    return loop_config(dict(total_steps=6000, learning_starts=500, eval_every=1000, eval_episodes=5, checkpoint_every=1000), **kw)
 
 
 def ddpg_run(seed: int, d: Path) -> None:
@@ -67,9 +79,13 @@ def ddpg_run(seed: int, d: Path) -> None:
     run_ddpg(DDPG_TASK, seed, "cleanrl", {}, ddpg_loop(), d, False, {"budget": "test"})
 
 
-def ddpg_stats(m: dict) -> dict:
+def eval_return_stats(m: dict) -> dict:
+    """The first and last evaluation returns, and the best of the last three (DDPG's and NAF's statistics)."""
     ev = m["eval_return"]
     return {"first": float(ev[0]), "last": float(ev[-1]), "best_last3": float(ev[-3:].max())}
+
+
+ddpg_stats = eval_return_stats
 
 
 def ddpg_holds(s: dict) -> bool:
@@ -87,12 +103,7 @@ NAF_TASK = "cartpole"
 
 
 def naf_loop(**kw):
-    from common.config import replace
-    from common.loop import LoopConfig
-
-    base = dict(total_steps=8000, learning_starts=1000, eval_every=1000, eval_episodes=3, checkpoint_every=2000,
-                progress_every_s=0.0)
-    return replace(LoopConfig(), {**base, **kw})
+    return loop_config(dict(total_steps=8000, learning_starts=1000, eval_every=1000, eval_episodes=3, checkpoint_every=2000), **kw)
 
 
 def naf_run(seed: int, d: Path) -> None:
@@ -101,9 +112,7 @@ def naf_run(seed: int, d: Path) -> None:
     run_one(NAF_TASK, seed, "naf", {}, naf_loop(), d, False, {"budget": "test"})
 
 
-def naf_stats(m: dict) -> dict:
-    ev = m["eval_return"]
-    return {"first": float(ev[0]), "last": float(ev[-1]), "best_last3": float(ev[-3:].max())}
+naf_stats = eval_return_stats
 
 
 # A uniform-random cartpole agent scores -2.15 (common/tasks/README_ch3.md); NAF's best in Table 3.2
@@ -162,12 +171,7 @@ TDM_OVERRIDES = {"agent.target_every": 1}
 
 
 def tdm_loop(**kw):
-    from common.config import replace
-    from common.loop import LoopConfig
-
-    base = dict(total_steps=3000, learning_starts=1000, eval_every=500, eval_episodes=5, checkpoint_every=1000,
-                progress_every_s=0.0)
-    return replace(LoopConfig(), {**base, **kw})
+    return loop_config(dict(total_steps=3000, learning_starts=1000, eval_every=500, eval_episodes=5, checkpoint_every=1000), **kw)
 
 
 def tdm_run(seed: int, d: Path) -> None:
@@ -211,14 +215,9 @@ CASES = {
 # ----------------------------------------------------------------------------- measurement
 def _one(case: str, seed: int, out: Path) -> None:
     """Run one case in this process (XLA_FLAGS already set by the parent) and write its stats as JSON."""
-    from common import runs
-
     with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp) / "run"
         t0 = time.perf_counter()
-        CASES[case].run(seed, d)
-        m = runs.read_metrics(d / "metrics.csv")
-    stats = CASES[case].stats(m)
+        _, stats = run_case(case, seed, Path(tmp) / "run")
     stats["seconds"] = round(time.perf_counter() - t0, 1)
     out.write_text(json.dumps(stats))
 

@@ -44,10 +44,9 @@ PIN_ATOL = 1e-6
 
 
 def _loop(**kw):
-    from common.config import replace
-    from common.loop import LoopConfig
+    from verify.margins import loop_config
 
-    return replace(LoopConfig(), {"progress_every_s": 0.0, **kw})
+    return loop_config(**kw)
 
 
 def _ddpg(d: Path) -> None:
@@ -112,11 +111,30 @@ def assert_same_run(a: Path, b: Path) -> None:
     for k in ma:
         if k != "wall_time":
             np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)
+    assert_same_checkpoint(a, b)
+
+
+def assert_same_checkpoint(a: Path, b: Path) -> None:
+    """The latest checkpoints of two run folders hold the same arrays, bitwise."""
+    from common import runs
+
     fa, _ = runs.latest_checkpoint(a / "checkpoints")
     fb, _ = runs.latest_checkpoint(b / "checkpoints")
     assert set(fa) == set(fb)
     for k in fa:
         np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+
+
+def assert_deterministic(run: Callable[[Path], object], tmp_path: Path) -> None:
+    """``run(folder)`` twice, into ``tmp_path / "a"`` and ``/ "b"``, makes the same run (:func:`assert_same_run`)."""
+    for d in ("a", "b"):
+        run(tmp_path / d)
+    assert_same_run(tmp_path / "a", tmp_path / "b")
+
+
+def check_first_updates(num_regression, run_dir: Path, **kwargs) -> None:
+    """pytest-regressions' ``num_regression.check`` of :func:`pin_values` at the cross-CPU tolerance."""
+    num_regression.check(pin_values(run_dir), default_tolerance={"rtol": PIN_RTOL, "atol": PIN_ATOL}, **kwargs)
 
 
 # ----------------------------------------------------------------------------- measurement

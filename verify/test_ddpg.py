@@ -11,6 +11,7 @@ import torch
 from common.config import ConfigError
 from common.ddpg import DDPG, PRESETS, DDPGConfig, ddpg_config
 from common.nets import mlp_apply, mlp_init, soft_update
+from verify import torch_ref
 
 tmap = jax.tree_util.tree_map
 leaves = jax.tree_util.tree_leaves
@@ -55,25 +56,6 @@ def test_td_target_masks_terminals_not_truncations():
     assert float(loss2) == float(loss)
 
 
-def _torch_mlp(params, x, extra, extra_at, act, out_act=None, n_bn=0, stats=None, train=False, decay=0.0):
-    """The MLP, with torch's functional batch norm on the inputs of the first ``n_bn`` layers (at
-    ``extra_at`` before ``extra`` joins); training mode normalizes with the biased batch variance and
-    updates ``stats`` in place (running variance from the unbiased one)."""
-    h = x
-    for i, layer in enumerate(params):
-        if i < n_bn:
-            h = torch.nn.functional.batch_norm(h, stats[i]["mean"], stats[i]["var"], layer["bn"]["scale"],
-                                               layer["bn"]["offset"], training=train, momentum=1 - decay, eps=1e-5)
-        else:
-            assert "bn" not in layer
-        if i == extra_at:
-            h = torch.cat([h, extra], -1)
-        h = h @ layer["w"] + layer["b"]
-        if i < len(params) - 1:
-            h = act(h)
-    return out_act(h) if out_act else h
-
-
 def _f32(x):
     return jnp.asarray(np.asarray(x, np.float32))
 
@@ -95,10 +77,6 @@ def _random_bn(st, seed):
                        critic_target=net(st.critic_target), actor_stats=stats(st.actor_stats),
                        critic_stats=stats(st.critic_stats), actor_target_stats=stats(st.actor_target_stats),
                        critic_target_stats=stats(st.critic_target_stats))
-
-
-def _is_stat(x):
-    return isinstance(x, dict) and "mean" in x
 
 
 @pytest.mark.parametrize("action_layer, batch_norm", [(0, False), (1, False), (0, True), (1, True), (2, True)])
@@ -129,8 +107,13 @@ def test_losses_and_gradients_match_torch(action_layer, batch_norm):
     atstats, ctstats = S(st.actor_target_stats), S(st.critic_target_stats)
     n_actor_bn = len(agent.cfg.actor_hidden) + 1 if batch_norm else 0  # every layer's input
     n_critic_bn = action_layer + 1 if batch_norm else 0  # the layers up to (and at) the action's, state part
-    pi = lambda p, o, s, train: _torch_mlp(p, o, None, -1, torch.relu, torch.tanh, n_actor_bn, s, train, decay)  # noqa: E731
-    qf = lambda p, o, a, s, train: _torch_mlp(p, o, a, action_layer, torch.relu, None, n_critic_bn, s, train, decay)[..., 0]  # noqa: E731
+
+    def pi(p, o, s, train):
+        return torch_ref.mlp(p, o, out_act=torch.tanh, n_bn=n_actor_bn, stats=s, train=train, decay=decay)
+
+    def qf(p, o, a, s, train):
+        return torch_ref.mlp(p, o, extra=a, extra_at=action_layer, n_bn=n_critic_bn, stats=s, train=train, decay=decay)[..., 0]
+
     with torch.no_grad():  # targets in eval mode
         y = tb["reward"] + 0.95 * (1 - tb["terminated"]) * qf(ct, tb["next_obs"], pi(at, tb["next_obs"], atstats, False),
                                                                 ctstats, False)
@@ -148,16 +131,8 @@ def test_losses_and_gradients_match_torch(action_layer, batch_norm):
         np.testing.assert_allclose(np.asarray(g), t.grad.numpy(), rtol=2e-3, atol=1e-6 * max(1.0, np.max(np.abs(t.grad.numpy()))))
     # running statistics: the critic loss moves the critic's, the actor loss the actor's (eval-mode Q: not the critic's)
     assert len(new_cstats) == n_critic_bn and len(new_astats) == n_actor_bn
-    for new, ts, old in ((new_cstats, cstats, st.critic_stats), (new_astats, astats, st.actor_stats)):
-        for a, t in zip(leaves(tmap(lambda s: s["mean"], new, is_leaf=_is_stat)),
-                        leaves(tmap(lambda s: s["mean"], ts, is_leaf=_is_stat)), strict=True):
-            np.testing.assert_allclose(np.asarray(a), t.numpy(), rtol=1e-5, atol=1e-6)
-        # ours: decay old + (1 - decay) biased batch variance; torch's update uses the unbiased one
-        for a, t, o in zip(leaves(tmap(lambda s: s["var"], new, is_leaf=_is_stat)),
-                           leaves(tmap(lambda s: s["var"], ts, is_leaf=_is_stat)),
-                           leaves(tmap(lambda s: s["var"], old, is_leaf=_is_stat)), strict=True):
-            o = np.asarray(o, np.float64)
-            np.testing.assert_allclose(np.asarray(a), decay * o + (t.numpy() - decay * o) * (B - 1) / B, rtol=1e-5, atol=1e-6)
+    torch_ref.assert_running_stats_match(new_cstats, cstats, st.critic_stats, decay, B)
+    torch_ref.assert_running_stats_match(new_astats, astats, st.actor_stats, decay, B)
     for t, o in zip(leaves(cstats_eval) + leaves(atstats) + leaves(ctstats),
                     leaves(st.critic_stats) + leaves(st.actor_target_stats) + leaves(st.critic_target_stats), strict=True):
         np.testing.assert_array_equal(t.numpy(), np.asarray(o, np.float64))  # eval mode left these alone

@@ -21,49 +21,31 @@ REPO = Path(__file__).resolve().parents[1]
 TASK = "InvertedPendulum-v5"  # gymnasium MuJoCo, episodes of up to 1,000 steps
 
 
-def _loop(**kw):
-    return margins.ddpg_loop(**kw)
-
-
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("learn") / "run"
-    margins.ddpg_run(0, d)
-    return d
+_loop = margins.ddpg_loop
 
 
 @pytest.mark.portable
-def test_ddpg_gets_better(short_run):
+def test_ddpg_gets_better(tmp_path):
     """6,000 steps (5,500 updates): the best of the last three evaluations clears a floor that every one
     of 5 seeds cleared under this CPU's code and under SSE4.2 code (verify/results/learning_margins.csv);
     a single final evaluation is not robust: the curve differs between CPU models (issue 20)."""
-    m = runs.read_metrics(short_run / "metrics.csv")
-    s = margins.ddpg_stats(m)
+    m, s = margins.run_case("ddpg", 0, tmp_path / "run")
     assert margins.ddpg_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["critic_loss"]))
 
 
-@pytest.fixture(scope="module")
-def first_updates(tmp_path_factory):
-    d = tmp_path_factory.mktemp("first") / "run"
-    pins.FIRST_UPDATES["ddpg"](d)
-    return d
-
-
 @pytest.mark.portable
-def test_first_updates_regression(first_updates, num_regression):
+def test_first_updates_regression(tmp_path, num_regression):
     """The first 40 updates through the real loop, pinned at a tolerance that holds across instruction
     sets (verify/pins.py; the whole 6,000-step curve cannot be pinned across CPU models)."""
-    num_regression.check(pins.pin_values(first_updates),
-                         default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+    pins.FIRST_UPDATES["ddpg"](tmp_path / "run")
+    pins.check_first_updates(num_regression, tmp_path / "run")
 
 
 def test_short_run_is_deterministic_on_this_machine(tmp_path):
     """The same command twice in one session: bitwise-equal metrics and checkpoints (what resume relies on)."""
     cfg = _loop(total_steps=1500, eval_every=500, eval_episodes=2, checkpoint_every=500)
-    for d in ("a", "b"):
-        run_ddpg(TASK, 0, "cleanrl", {}, cfg, tmp_path / d, False, {})
-    pins.assert_same_run(tmp_path / "a", tmp_path / "b")
+    pins.assert_deterministic(lambda d: run_ddpg(TASK, 0, "cleanrl", {}, cfg, d, False, {}), tmp_path)
 
 
 def _cli(root, *extra):

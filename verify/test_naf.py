@@ -18,6 +18,7 @@ from common.noise import noise_init
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.hparams import NAFConfig
 from papers.naf_icml16.naf import NAF, NAFState, advantage, l_matrix
+from verify import torch_ref
 
 tmap = jax.tree_util.tree_map
 leaves = jax.tree_util.tree_leaves
@@ -71,15 +72,11 @@ def _jitter(tree, seed, s):
     return tmap(lambda x: _f32(np.asarray(x) + s * rng.standard_normal(x.shape)), tree)
 
 
-def _is_stat(x):
-    return isinstance(x, dict) and "mean" in x
-
-
 def _random_stats(stats, seed):
     """Running batch-norm statistics far from (0, 1): means N(0, 0.5), variances U(0.3, 3)."""
     rng = np.random.default_rng(seed)
     return tmap(lambda s: {"mean": _f32(0.5 * rng.standard_normal(s["mean"].shape)),
-                           "var": _f32(rng.uniform(0.3, 3.0, s["var"].shape))}, stats, is_leaf=_is_stat)
+                           "var": _f32(rng.uniform(0.3, 3.0, s["var"].shape))}, stats, is_leaf=torch_ref.is_stat)
 
 
 def _batch(n, obs_dim, act_dim, seed=0):
@@ -281,15 +278,7 @@ def test_loss_and_gradients_match_torch(variant):
         n_checked += 1
     assert n_checked == len(leaves(params)) and n_checked > 0
     if agent.cfg.batch_norm:  # running means moved as torch's (momentum 1 - decay); torch's own copies were updated in place
-        for a, t in zip(leaves(tmap(lambda s: s["mean"], new_stats, is_leaf=_is_stat)),
-                        leaves(tmap(lambda s: s["mean"], ts, is_leaf=_is_stat)), strict=True):
-            np.testing.assert_allclose(np.asarray(a), t.numpy(), rtol=1e-5, atol=1e-6)
-        # running variances: decay old + (1 - decay) biased batch variance; torch's update uses the unbiased one
-        for a, t, old in zip(leaves(tmap(lambda s: s["var"], new_stats, is_leaf=_is_stat)),
-                             leaves(tmap(lambda s: s["var"], ts, is_leaf=_is_stat)),
-                             leaves(tmap(lambda s: s["var"], stats, is_leaf=_is_stat)), strict=True):
-            old = np.asarray(old, np.float64)
-            np.testing.assert_allclose(np.asarray(a), decay * old + (t.numpy() - decay * old) * (B - 1) / B, rtol=1e-5, atol=1e-6)
+        torch_ref.assert_running_stats_match(new_stats, ts, stats, decay, B)
 
 
 # ---------------------------------------------------------------------------------------- 4. NAF-P

@@ -16,48 +16,30 @@ REPO = Path(__file__).resolve().parents[1]
 TASK = "cartpole"  # Table 3.1 swing-up, 100-step episodes; random agent -2.15 (Table 3.2: -2.1)
 
 
-def _loop(**kw):
-    return margins.naf_loop(**kw)
-
-
-@pytest.fixture(scope="module")
-def naf_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("naf") / "run"
-    margins.naf_run(0, d)
-    return d
+_loop = margins.naf_loop
 
 
 @pytest.mark.portable
-def test_naf_gets_better(naf_run):
+def test_naf_gets_better(tmp_path):
     """35,000 updates (7,000 env steps at I = 5): the best of the last three evaluations beats the untrained
     first one by a margin every one of 5 seeds cleared under this CPU's code and under SSE4.2 code
     (verify/results/learning_margins.csv); one final evaluation of one seed is not robust (issue 20)."""
-    m = runs.read_metrics(naf_run / "metrics.csv")
-    s = margins.naf_stats(m)
+    m, s = margins.run_case("naf", 0, tmp_path / "run")
     assert margins.naf_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["loss"])) and np.all(np.isfinite(m["log_l_diag_max"]))
 
 
-@pytest.fixture(scope="module")
-def first_updates(tmp_path_factory):
-    d = tmp_path_factory.mktemp("first") / "run"
-    pins.FIRST_UPDATES["naf"](d)
-    return d
-
-
 @pytest.mark.portable
-def test_naf_first_updates_regression(first_updates, num_regression):
+def test_naf_first_updates_regression(tmp_path, num_regression):
     """NAF's first 40 updates through the real loop, pinned at a tolerance that holds across instruction
     sets (verify/pins.py)."""
-    num_regression.check(pins.pin_values(first_updates),
-                         default_tolerance={"rtol": pins.PIN_RTOL, "atol": pins.PIN_ATOL})
+    pins.FIRST_UPDATES["naf"](tmp_path / "run")
+    pins.check_first_updates(num_regression, tmp_path / "run")
 
 
 def test_naf_short_run_is_deterministic_on_this_machine(tmp_path):
     cfg = _loop(total_steps=1500, eval_every=500, eval_episodes=1, checkpoint_every=500)
-    for d in ("a", "b"):
-        run_one(TASK, 0, "naf", {}, cfg, tmp_path / d, False, {})
-    pins.assert_same_run(tmp_path / "a", tmp_path / "b")
+    pins.assert_deterministic(lambda d: run_one(TASK, 0, "naf", {}, cfg, d, False, {}), tmp_path)
 
 
 def test_naf_p_runs_through_the_loop(tmp_path):

@@ -25,6 +25,7 @@ from jax.flatten_util import ravel_pytree
 from common.replay import Replay, replay_add, replay_add_batch, replay_init, transition_spec
 from papers.qprop_ipg import ipg, trpo
 from papers.qprop_ipg.hparams import DOMAINS, METHODS, TABLE_4_2_ROWS, IPGConfig, ipg_config
+from verify import torch_ref
 
 OBS, ACT = 3, 2
 F64 = torch.float64
@@ -67,25 +68,14 @@ class TorchTree:
         return np.asarray(ravel_pytree(marked)[0], np.float64)
 
 
-def _t_mlp(layers, x, act, extra=None, extra_at=0):
-    h = x
-    for i, layer in enumerate(layers):
-        if extra is not None and i == extra_at:
-            h = torch.cat([h, extra], -1)
-        h = h @ layer["w"] + layer["b"]
-        if i < len(layers) - 1:
-            h = act(h)
-    return h
-
-
 def t_mu(tp, obs):
     """A.4.1: tanh hidden layers, linear output."""
-    return _t_mlp(tp["mean"], obs, torch.tanh)
+    return torch_ref.mlp(tp["mean"], obs, torch.tanh)
 
 
 def t_q(cp, obs, act):
     """REFERENCE.md: ReLU MLP, the action joining at the 2nd hidden layer."""
-    return _t_mlp(cp, obs, torch.relu, act, 1)[..., 0]
+    return torch_ref.mlp(cp, obs, torch.relu, act, 1)[..., 0]
 
 
 def t_normal(tp, obs):

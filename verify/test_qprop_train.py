@@ -12,7 +12,7 @@ from common import runs
 from common.config import ConfigError
 from papers.qprop_ipg import experiments, hparams, loop
 from papers.qprop_ipg.hparams import ipg_config
-from verify import margins
+from verify import margins, pins
 
 REPO = Path(__file__).resolve().parents[1]
 PENDULUM = "InvertedPendulum-v5"
@@ -36,10 +36,8 @@ def test_learns_inverted_pendulum(method, tmp_path):
     verify/results/learning_margins.csv: one Q-Prop run of ten stayed at the random level)."""
     stats = []
     for seed in margins.QPROP_SEEDS[method]:
-        d = tmp_path / f"{method}-{seed}"
-        margins.CASES[method].run(seed, d)
-        m = runs.read_metrics(d / "metrics.csv")
-        stats.append(margins.qprop_stats(m))
+        m, s = margins.run_case(method, seed, tmp_path / f"{method}-{seed}")
+        stats.append(s)
         assert stats[-1]["first"] < 10.0, m["train_return"]
         assert np.all(m["kl"] <= 0.01 + 1e-6)  # every accepted step inside the trust region (delta = 0.01)
     assert np.mean([s["last2_mean"] for s in stats]) > margins.QPROP_FLOORS[method], stats
@@ -61,11 +59,7 @@ def test_resume_is_bitwise(method, tmp_path):
     b = _run(method, part, 4, seed=3, resume=True, **kw)
     for k in ("train_return", "eval_return", "critic_loss", "surr_before", "kl", "signal_std"):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    fa, _ = runs.latest_checkpoint(full / "checkpoints")
-    fb, _ = runs.latest_checkpoint(part / "checkpoints")
-    assert set(fa) == set(fb)
-    for k in fa:
-        np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+    pins.assert_same_checkpoint(full, part)
 
 
 def _cli(*args):

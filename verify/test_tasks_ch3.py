@@ -19,7 +19,12 @@ import pytest
 from common import tasks
 from common.tasks import ch3
 from common.tasks import ch3_features as F
-from verify.task_checks import assert_check_env_clean, fd_linearization
+from verify.task_checks import (
+    assert_check_env_clean,
+    assert_linearization_matches_fd,
+    assert_observation_jacobian_matches_fd,
+    step_twice_from,
+)
 
 CH3 = list(ch3.TASKS)
 TERMINATING = {"walker2d", "ant"}  # falls end the episode (DDPG's locomotion note)
@@ -162,15 +167,7 @@ def test_full_episode_rewards_termination_and_truncation(name):
 def test_get_set_state_round_trip(name):
     env = tasks.make(name, seed=4)
     _warm(env)
-    state = env.get_state()
-    env.set_state(state)
-    np.testing.assert_array_equal(env.get_state(), state)
-    action = _actions(env, 1, seed=77)[0]
-    first = env.step(action)
-    after = env.get_state()
-    env.set_state(state)
-    second = env.step(action)
-    np.testing.assert_array_equal(env.get_state(), after)
+    first, second, after = step_twice_from(env, env.get_state(), _actions(env, 1, seed=77)[0])
     assert first[0].tobytes() == second[0].tobytes() and first[1] == second[1]
     # the observation is a function of the state: same after set_state as after the step
     env.set_state(after)
@@ -224,13 +221,7 @@ def test_linearize_matches_finite_differences_of_the_env_step(name):
     _warm(env, steps=3, scale=0.5)
     state = env.get_state()
     action = 0.5 * _actions(env, 1, seed=5)[0].astype(np.float64)  # interior: no clamp kinks
-    A, B = env.linearize(state, action)
-    assert A.shape == (env.tangent_size,) * 2 and B.shape == (env.tangent_size, env.model.nu)
-    A_fd, B_fd = fd_linearization(env, state, action)
-    scale_a, scale_b = max(1.0, np.abs(A_fd).max()), max(1e-3, np.abs(B_fd).max())
-    assert np.abs(A - A_fd).max() <= 1e-3 * scale_a, np.abs(A - A_fd).max() / scale_a
-    assert np.abs(B - B_fd).max() <= 1e-3 * scale_b, np.abs(B - B_fd).max() / scale_b
-    np.testing.assert_array_equal(env.get_state(), state)
+    assert_linearization_matches_fd(env, state, action, b_scale_floor=1e-3)
 
 
 @pytest.mark.parametrize("name", CH3)
@@ -238,9 +229,6 @@ def test_observation_jacobian_matches_finite_differences(name):
     """The analytic ``d obs / d x`` of ch3_features against central differences (float64 obs)."""
     env = tasks.make(name, seed=3)
     _warm(env, steps=3)
-    state = env.get_state()
-    C = env.observation_jacobian(state)
-    assert C.shape == (tasks.spec(name).obs_dim, env.tangent_size)
     data = mujoco.MjData(env.model)
 
     def obs64(s):
@@ -248,13 +236,7 @@ def test_observation_jacobian_matches_finite_differences(name):
         mujoco.mj_forward(env.model, data)
         return env.obs_fn(env.model, data)
 
-    eps = 1e-6
-    C_fd = np.zeros_like(C)
-    for i in range(env.tangent_size):
-        dx = np.zeros(env.tangent_size)
-        dx[i] = eps
-        C_fd[:, i] = (obs64(env.state_perturb(state, dx)) - obs64(env.state_perturb(state, -dx))) / (2 * eps)
-    np.testing.assert_allclose(C, C_fd, atol=1e-6)
+    assert_observation_jacobian_matches_fd(env, env.get_state(), tasks.spec(name).obs_dim, obs64, eps=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", CH3)

@@ -16,7 +16,12 @@ import pytest
 
 from common import tasks
 from common.tasks.base import STATE_SIG, TaskSpec, quiet_settotalmass_warning, state_slice
-from verify.task_checks import assert_check_env_clean, fd_linearization
+from verify.task_checks import (
+    assert_check_env_clean,
+    assert_linearization_matches_fd,
+    assert_observation_jacobian_matches_fd,
+    step_twice_from,
+)
 
 TASKS = tasks.names(4) + tasks.names(5)
 CH4 = tasks.names(4)
@@ -282,14 +287,7 @@ def test_get_set_state_round_trip(name):
     _warm(env)
     state = env.get_state()
     assert state.dtype == np.float64 and state.shape == (mujoco.mj_stateSize(env.model, STATE_SIG),)
-    env.set_state(state)
-    np.testing.assert_array_equal(env.get_state(), state)
-    action = _actions(env, 1, seed=77)[0]
-    first = env.step(action)
-    after = env.get_state()
-    env.set_state(state)
-    second = env.step(action)
-    np.testing.assert_array_equal(env.get_state(), after)
+    first, second, _ = step_twice_from(env, state, _actions(env, 1, seed=77)[0])
     np.testing.assert_array_equal(_obs_vec(first[0]), _obs_vec(second[0]))
     if name not in STALE_XPOS_REWARD:
         assert first[1] == second[1]
@@ -339,13 +337,7 @@ def test_linearize_matches_finite_differences_of_the_env_step(name):
         with pytest.raises(NotImplementedError, match="RK4"):
             env.linearize(state, action)
         return
-    A, B = env.linearize(state, action)
-    assert A.shape == (env.tangent_size,) * 2 and B.shape == (env.tangent_size, env.model.nu)
-    A_fd, B_fd = fd_linearization(env, state, action)
-    scale_a, scale_b = max(1.0, np.abs(A_fd).max()), max(1.0, np.abs(B_fd).max())
-    assert np.abs(A - A_fd).max() <= 1e-3 * scale_a, np.abs(A - A_fd).max() / scale_a
-    assert np.abs(B - B_fd).max() <= 1e-3 * scale_b, np.abs(B - B_fd).max() / scale_b
-    np.testing.assert_array_equal(env.get_state(), state)  # the episode is untouched
+    assert_linearization_matches_fd(env, state, action)  # also: the episode is untouched
 
 
 @pytest.mark.parametrize("name", sorted(OBS_JACOBIAN))
@@ -353,17 +345,9 @@ def test_observation_jacobian_matches_finite_differences(name):
     env = tasks.make(name, seed=3)
     _warm(env, steps=3)
     state = env.get_state()
-    C = env.observation_jacobian(state)
-    assert C.shape == (tasks.spec(name).obs_dim, env.tangent_size)
-    eps = 1e-3  # observations are float32: a larger step keeps rounding below 1e-4
-    C_fd = np.zeros_like(C)
-    for i in range(env.tangent_size):
-        dx = np.zeros(env.tangent_size)
-        dx[i] = eps
-        plus = _obs_vec(env.observe(env.state_perturb(state, dx))).astype(np.float64)
-        minus = _obs_vec(env.observe(env.state_perturb(state, -dx))).astype(np.float64)
-        C_fd[:, i] = (plus - minus) / (2 * eps)
-    np.testing.assert_allclose(C, C_fd, atol=2e-3)
+    # observations are float32: a larger step (1e-3) keeps rounding below 1e-4
+    assert_observation_jacobian_matches_fd(env, state, tasks.spec(name).obs_dim,
+                                           lambda s: _obs_vec(env.observe(s)).astype(np.float64), eps=1e-3, atol=2e-3)
     np.testing.assert_array_equal(env.get_state(), state)
 
 

@@ -28,6 +28,7 @@ from papers.tdm_iclr18 import goals
 from papers.tdm_iclr18.experiments import make_tdm
 from papers.tdm_iclr18.hparams import TDMConfig
 from papers.tdm_iclr18.tdm import TDM, future_goal_index
+from verify import torch_ref
 
 CH5 = ("reacher7dof", "pusher2d", "cheetah_vel", "ant_pos", "ant_posvel")
 
@@ -337,17 +338,6 @@ def test_critic_loss_vector_and_scalar_by_hand():
 
 
 # ------------------------------------------------------------------------ 4. gradients vs torch
-def _torch_mlp(params, x, extra=None, extra_at=0, tanh_out=False):
-    h = x
-    for i, layer in enumerate(params):
-        if extra is not None and i == extra_at:
-            h = torch.cat([h, extra], -1)
-        h = h @ layer["w"] + layer["b"]
-        if i < len(params) - 1:
-            h = torch.relu(h)
-    return torch.tanh(h) if tanh_out else h
-
-
 def _torch_params(params):
     return [{k: torch.tensor(np.asarray(v), dtype=torch.float64, requires_grad=True) for k, v in layer.items()} for layer in params]
 
@@ -363,11 +353,11 @@ def _torch_losses(lay, cfg, tcfg, actor, critic, actor_t, critic_t, batch):
     at = cfg.critic_action_layer
 
     def Q(c, xx, a):
-        return -torch.abs(_torch_mlp(c, xx, a, at) - xx[:, o:o + gd])
+        return -torch.abs(torch_ref.mlp(c, xx, extra=a, extra_at=at) - xx[:, o:o + gd])
 
     is0 = (x[:, -1] == 0).double()[:, None]
     with torch.no_grad():
-        y = is0 * T["reward"] + (1 - is0) * Q(critic_t, x2, _torch_mlp(actor_t, x2, tanh_out=True))
+        y = is0 * T["reward"] + (1 - is0) * Q(critic_t, x2, torch_ref.mlp(actor_t, x2, out_act=torch.tanh))
     q = Q(critic, x, T["action"])
     err = q - y if tcfg.vectorized else (q.sum(-1) - y.sum(-1))[:, None]
     if tcfg.loss == "mse":
@@ -375,7 +365,8 @@ def _torch_losses(lay, cfg, tcfg, actor, critic, actor_t, critic_t, batch):
     else:
         per = 2 * torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=1.0, reduction="none")
     closs = per.sum(-1).mean()
-    aloss = -Q([{k: v.detach() for k, v in layer.items()} for layer in critic], x, _torch_mlp(actor, x, tanh_out=True)).sum(-1).mean()
+    frozen_critic = [{k: v.detach() for k, v in layer.items()} for layer in critic]
+    aloss = -Q(frozen_critic, x, torch_ref.mlp(actor, x, out_act=torch.tanh)).sum(-1).mean()
     return closs, aloss, err.detach().numpy()
 
 

@@ -65,20 +65,27 @@ def _scalar_joints(model: mujoco.MjModel, joints: Sequence[str]) -> tuple[np.nda
     return model.jnt_qposadr[ids].copy(), model.jnt_dofadr[ids].copy()
 
 
-def joint_pos(model: mujoco.MjModel, joints: Sequence[str], name: str = "qpos") -> Feature:
-    """Raw positions of hinge (rad) / slide (m) joints."""
+def _joint_coordinates(model: mujoco.MjModel, joints: Sequence[str], name: str, velocity: bool) -> Feature:
+    """Raw positions (``velocity=False``) or velocities of hinge/slide joints: rows of the tangent state."""
     qadr, dadr = _scalar_joints(model, joints)
     nv = model.nv
+    adr, column = (dadr, nv + dadr) if velocity else (qadr, dadr)
 
     def value(m, d):
-        return d.qpos[qadr].copy()
+        return (d.qvel if velocity else d.qpos)[adr].copy()
 
     def jac(m, d):
-        J = np.zeros((len(qadr), 2 * nv))
-        J[np.arange(len(qadr)), dadr] = 1.0
+        J = np.zeros((len(adr), 2 * nv))
+        J[np.arange(len(adr)), column] = 1.0
         return J
 
-    return Feature(name, len(qadr), value, jac, f"positions of {', '.join(joints)}")
+    what = "velocities" if velocity else "positions"
+    return Feature(name, len(adr), value, jac, f"{what} of {', '.join(joints)}")
+
+
+def joint_pos(model: mujoco.MjModel, joints: Sequence[str], name: str = "qpos") -> Feature:
+    """Raw positions of hinge (rad) / slide (m) joints."""
+    return _joint_coordinates(model, joints, name, velocity=False)
 
 
 def joint_cos_sin(model: mujoco.MjModel, joints: Sequence[str], name: str = "cos_sin") -> Feature:
@@ -102,18 +109,7 @@ def joint_cos_sin(model: mujoco.MjModel, joints: Sequence[str], name: str = "cos
 
 def joint_vel(model: mujoco.MjModel, joints: Sequence[str], name: str = "qvel") -> Feature:
     """Velocities of hinge/slide joints (rad/s, m/s)."""
-    _, dadr = _scalar_joints(model, joints)
-    nv = model.nv
-
-    def value(m, d):
-        return d.qvel[dadr].copy()
-
-    def jac(m, d):
-        J = np.zeros((len(dadr), 2 * nv))
-        J[np.arange(len(dadr)), nv + dadr] = 1.0
-        return J
-
-    return Feature(name, len(dadr), value, jac, f"velocities of {', '.join(joints)}")
+    return _joint_coordinates(model, joints, name, velocity=True)
 
 
 def all_vel(model: mujoco.MjModel, name: str = "qvel") -> Feature:

@@ -47,14 +47,22 @@ class GymTask(TrueDynamics):
 
     horizon: int
     camera: ClassVar[dict[str, Any]] = {}
-    # For coords="obs": obs = x[_obs_rows] (tangent coordinates) or None.
+    HORIZON: ClassVar[int] = 1000  # gymnasium's max_episode_steps
+    # For coords="obs": the observation is qpos[OBS_SKIP_QPOS:] + qvel (None: not a
+    # selection of the state), with qvel clipped at +-OBS_CLIP_QVEL (None: unclipped).
+    OBS_SKIP_QPOS: ClassVar[int | None] = None
+    OBS_CLIP_QVEL: ClassVar[float | None] = None
+    # obs = x[_obs_rows] (tangent coordinates) or None.
     _obs_rows: np.ndarray | None = None
-    _obs_clip_qvel: float | None = None
 
-    def _init_task(self, horizon: int) -> None:
-        self.horizon = int(horizon)
+    def __init__(self, **kwargs: Any) -> None:
+        # The gymnasium class's own __init__ (next in the MRO after TrueDynamics).
+        super(TrueDynamics, self).__init__(**kwargs)
+        self.horizon = self.HORIZON
         self.observation_space = _float32_box(self.observation_space)
         self._elapsed: int | None = None
+        if self.OBS_SKIP_QPOS is not None:
+            self._obs_rows = _selection(self.OBS_SKIP_QPOS, self.model.nq, self.model.nv)
 
     @property
     def elapsed_steps(self) -> int | None:
@@ -111,9 +119,9 @@ class GymTask(TrueDynamics):
             return None
         nx = self.tangent_size
         jac = np.eye(nx)[self._obs_rows]
-        if self._obs_clip_qvel is not None:
+        if self.OBS_CLIP_QVEL is not None:
             nv = self.model.nv
-            clipped = np.abs(data.qvel) > self._obs_clip_qvel
+            clipped = np.abs(data.qvel) > self.OBS_CLIP_QVEL
             rows = np.flatnonzero(np.isin(self._obs_rows, nv + np.flatnonzero(clipped)))
             jac[rows] = 0.0
         return jac
@@ -130,12 +138,11 @@ class HalfCheetahV5(GymTask, HalfCheetahEnv):
     """``HalfCheetah-v5``: obs qpos[1:] (8) + qvel (9); reward forward velocity - 0.1|a|^2."""
 
     camera: ClassVar[dict[str, Any]] = {"trackbodyid": 1, "distance": 5.0, "elevation": -15.0, "azimuth": 90.0}
+    OBS_SKIP_QPOS = 1
 
     def __init__(self, **kwargs: Any) -> None:
         with quiet_settotalmass_warning():
-            HalfCheetahEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-        self._obs_rows = _selection(1, self.model.nq, self.model.nv)
+            super().__init__(**kwargs)
 
 
 class AntV5(GymTask, AntEnv):
@@ -143,33 +150,19 @@ class AntV5(GymTask, AntEnv):
 
     camera: ClassVar[dict[str, Any]] = {"trackbodyid": 1, "distance": 6.0, "elevation": -25.0}
 
-    def __init__(self, **kwargs: Any) -> None:
-        AntEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-
 
 class Walker2dV5(GymTask, Walker2dEnv):
     """``Walker2d-v5``: obs qpos[1:] (8) + clip(qvel, +-10) (9); terminates when unhealthy."""
 
     camera: ClassVar[dict[str, Any]] = {"trackbodyid": 1, "distance": 5.0, "elevation": -15.0, "azimuth": 90.0}
-
-    def __init__(self, **kwargs: Any) -> None:
-        Walker2dEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-        self._obs_rows = _selection(1, self.model.nq, self.model.nv)
-        self._obs_clip_qvel = 10.0
+    OBS_SKIP_QPOS, OBS_CLIP_QVEL = 1, 10.0
 
 
 class HopperV5(GymTask, HopperEnv):
     """``Hopper-v5``: obs qpos[1:] (5) + clip(qvel, +-10) (6); terminates when unhealthy."""
 
     camera: ClassVar[dict[str, Any]] = {"trackbodyid": 1, "distance": 4.0, "elevation": -15.0, "azimuth": 90.0}
-
-    def __init__(self, **kwargs: Any) -> None:
-        HopperEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-        self._obs_rows = _selection(1, self.model.nq, self.model.nv)
-        self._obs_clip_qvel = 10.0
+    OBS_SKIP_QPOS, OBS_CLIP_QVEL = 1, 10.0
 
 
 class HumanoidV5(GymTask, HumanoidEnv):
@@ -177,39 +170,32 @@ class HumanoidV5(GymTask, HumanoidEnv):
 
     camera: ClassVar[dict[str, Any]] = {"trackbodyid": 1, "distance": 5.0, "elevation": -15.0}
 
-    def __init__(self, **kwargs: Any) -> None:
-        HumanoidEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-
 
 class ReacherV5(GymTask, ReacherEnv):
     """``Reacher-v5``: 2-link planar arm, 10-D obs, horizon 50 (gymnasium's)."""
 
     camera: ClassVar[dict[str, Any]] = {"distance": 0.9, "elevation": -90.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.0]}
-
-    def __init__(self, **kwargs: Any) -> None:
-        ReacherEnv.__init__(self, **kwargs)
-        self._init_task(horizon=50)
+    HORIZON = 50
 
 
 class InvertedPendulumV5(GymTask, InvertedPendulumEnv):
     """``InvertedPendulum-v5``: cart-pole balance, obs qpos + qvel (4), terminates at |angle| > 0.2."""
 
     camera: ClassVar[dict[str, Any]] = {"distance": 2.5, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.5]}
-
-    def __init__(self, **kwargs: Any) -> None:
-        InvertedPendulumEnv.__init__(self, **kwargs)
-        self._init_task(horizon=1000)
-        self._obs_rows = _selection(0, self.model.nq, self.model.nv)
+    OBS_SKIP_QPOS = 0
 
 
-def _register(cls: type[GymTask], name: str, *, obs: int, act: int, horizon: int,
-              frame_skip: int, dt: float, bounds: tuple[float, float], description: str) -> None:
+_INF = float("inf")
+
+
+def _register(cls: type[GymTask], name: str, *, obs: int, act: int, frame_skip: int, dt: float,
+              description: str, bounds: tuple[float, float] = (-_INF, _INF)) -> None:
+    """Register gymnasium's ``name`` as ``cls`` (horizon ``cls.HORIZON``; reward unbounded unless ``bounds``)."""
     register(
         TaskSpec(
             name=name,
             chapter=4,
-            horizon=horizon,
+            horizon=cls.HORIZON,
             obs_dim=obs,
             act_dim=act,
             reward_bounds=bounds,
@@ -222,23 +208,17 @@ def _register(cls: type[GymTask], name: str, *, obs: int, act: int, horizon: int
     )
 
 
-_INF = float("inf")
-_register(HalfCheetahV5, "HalfCheetah-v5", obs=17, act=6, horizon=1000, frame_skip=5, dt=0.05,
-          bounds=(-_INF, _INF), description="planar cheetah runs forward (4.4, Table 4.2)")
-_register(AntV5, "Ant-v5", obs=105, act=8, horizon=1000, frame_skip=5, dt=0.05,
-          bounds=(-_INF, _INF),
+_register(HalfCheetahV5, "HalfCheetah-v5", obs=17, act=6, frame_skip=5, dt=0.05,
+          description="planar cheetah runs forward (4.4, Table 4.2)")
+_register(AntV5, "Ant-v5", obs=105, act=8, frame_skip=5, dt=0.05,
           description="quadruped runs forward; terminates when torso z leaves [0.2, 1] (4.4)")
-_register(Walker2dV5, "Walker2d-v5", obs=17, act=6, horizon=1000, frame_skip=4, dt=0.008,
-          bounds=(-_INF, _INF),
+_register(Walker2dV5, "Walker2d-v5", obs=17, act=6, frame_skip=4, dt=0.008,
           description="planar biped walks forward; terminates when unhealthy (4.4)")
-_register(HumanoidV5, "Humanoid-v5", obs=348, act=17, horizon=1000, frame_skip=5, dt=0.015,
-          bounds=(-_INF, _INF),
+_register(HumanoidV5, "Humanoid-v5", obs=348, act=17, frame_skip=5, dt=0.015,
           description="3-D humanoid runs forward; terminates when torso z leaves [1, 2] (Fig. 4.2)")
-_register(HopperV5, "Hopper-v5", obs=11, act=3, horizon=1000, frame_skip=4, dt=0.008,
-          bounds=(-_INF, _INF),
+_register(HopperV5, "Hopper-v5", obs=11, act=3, frame_skip=4, dt=0.008,
           description="planar one-legged hopper hops forward; terminates when unhealthy")
-_register(ReacherV5, "Reacher-v5", obs=10, act=2, horizon=50, frame_skip=2, dt=0.02,
-          bounds=(-_INF, 0.0), description="2-link arm reaches a random target; -dist - |a|^2")
-_register(InvertedPendulumV5, "InvertedPendulum-v5", obs=4, act=1, horizon=1000, frame_skip=2,
-          dt=0.04, bounds=(0.0, 1.0),
+_register(ReacherV5, "Reacher-v5", obs=10, act=2, frame_skip=2, dt=0.02, bounds=(-_INF, 0.0),
+          description="2-link arm reaches a random target; -dist - |a|^2")
+_register(InvertedPendulumV5, "InvertedPendulum-v5", obs=4, act=1, frame_skip=2, dt=0.04, bounds=(0.0, 1.0),
           description="cart balances a pole; reward 1 per step until |angle| > 0.2")

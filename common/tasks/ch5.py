@@ -416,60 +416,50 @@ class AntPosVel(_Ant):
 
 _INF = float("inf")
 
-register(
-    TaskSpec(
-        name="reacher7dof", chapter=5, horizon=100, obs_dim=17, act_dim=7,
-        goal_conditioned=True,
-        goal_components=tuple(f"q{i}" for i in range(7)) + tuple(f"qd{i}" for i in range(7))
-        + ("tip_x", "tip_y", "tip_z"),
-        goal_indices=tuple(range(17)), goal_weights=(1.0,) * 17,
-        reward_bounds=(-2.0, 0.0), frame_skip=5, dt=0.05,
-        source="own MJCF assets/ch5_reacher7dof.xml (arm of gym pusher/striker)",
-        description="7-DoF arm reaches random reachable tip targets (5.5 (1), B.1.6)",
-    ),
-    Reacher7Dof,
-)
-register(
-    TaskSpec(
-        name="pusher2d", chapter=5, horizon=50, obs_dim=10, act_dim=3,
-        goal_conditioned=True,
-        goal_components=("hand_x", "hand_y", "puck_x", "puck_y"),
-        goal_indices=(6, 7, 8, 9), goal_weights=(1.0,) * 4,
-        reward_bounds=(-3.0, 2.0), frame_skip=5, dt=0.05,
-        source="own MJCF assets/ch5_pusher2d.xml",
-        description="3-DoF planar arm pushes a puck to a random target (5.5 (2), B.1.6)",
-    ),
-    Pusher2D,
-)
-register(
-    TaskSpec(
-        name="cheetah_vel", chapter=5, horizon=100, obs_dim=17, act_dim=6,
-        goal_conditioned=True, goal_components=("vx",), goal_indices=(8,), goal_weights=(1.0,),
-        reward_bounds=(-_INF, 0.0), frame_skip=5, dt=0.05,
-        source="gymnasium==1.4.0 assets/half_cheetah.xml",
-        description="half-cheetah runs at a target velocity U(-6, 6) (5.5 (3), B.1.6)",
-    ),
-    CheetahVel,
-)
-register(
-    TaskSpec(
-        name="ant_pos", chapter=5, horizon=50, obs_dim=29, act_dim=8,
-        goal_conditioned=True, goal_components=("x", "y"), goal_indices=(0, 1),
-        goal_weights=(1.0, 1.0), reward_bounds=(-_INF, 0.0), frame_skip=5, dt=0.05,
-        source="gymnasium==1.4.0 assets/ant.xml, gears 150 -> 30",
-        description="ant (gear 30) walks to a target xy in a 6x6 square (5.5 (4), B.1.6)",
-    ),
-    AntPos,
-)
-register(
-    TaskSpec(
-        name="ant_posvel", chapter=5, horizon=50, obs_dim=31, act_dim=8,
-        goal_conditioned=True, goal_components=("x", "y", "dx", "dy"),
-        goal_indices=(0, 1, 29, 30), goal_weights=(0.1, 0.1, 0.9, 0.9),
-        reward_bounds=(-_INF, 0.0), frame_skip=5, dt=0.05,
-        source="gymnasium==1.4.0 assets/ant.xml, gears 150 -> 30",
-        description="ant reaches a target xy (1x1) and xy-velocity (0.05x0.05) (5.5 (5), B.1.6)",
-    ),
-    AntPosVel,
-)
 
+def _register(cls: type[GoalTask], name: str, *, horizon: int, obs_dim: int, act_dim: int,
+              goal_components: tuple[str, ...], goal_indices: tuple[int, ...], goal_weights: tuple[float, ...],
+              reward_bounds: tuple[float, float], source: str, description: str) -> None:
+    """Register ``cls`` as the goal-conditioned chapter-5 task ``name`` (all at frame_skip 5, dt 0.05)."""
+    register(
+        TaskSpec(
+            name=name, chapter=5, horizon=horizon, obs_dim=obs_dim, act_dim=act_dim,
+            goal_conditioned=True, goal_components=goal_components, goal_indices=goal_indices,
+            goal_weights=goal_weights, reward_bounds=reward_bounds, frame_skip=5, dt=0.05,
+            source=source, description=description,
+        ),
+        cls,
+    )
+
+
+_register(
+    Reacher7Dof, "reacher7dof", horizon=100, obs_dim=17, act_dim=7,
+    goal_components=tuple(f"q{i}" for i in range(7)) + tuple(f"qd{i}" for i in range(7)) + ("tip_x", "tip_y", "tip_z"),
+    goal_indices=tuple(range(17)), goal_weights=(1.0,) * 17, reward_bounds=(-2.0, 0.0),
+    source="own MJCF assets/ch5_reacher7dof.xml (arm of gym pusher/striker)",
+    description="7-DoF arm reaches random reachable tip targets (5.5 (1), B.1.6)",
+)
+_register(
+    Pusher2D, "pusher2d", horizon=50, obs_dim=10, act_dim=3,
+    goal_components=("hand_x", "hand_y", "puck_x", "puck_y"), goal_indices=(6, 7, 8, 9), goal_weights=(1.0,) * 4,
+    reward_bounds=(-3.0, 2.0), source="own MJCF assets/ch5_pusher2d.xml",
+    description="3-DoF planar arm pushes a puck to a random target (5.5 (2), B.1.6)",
+)
+_register(
+    CheetahVel, "cheetah_vel", horizon=100, obs_dim=17, act_dim=6,
+    goal_components=("vx",), goal_indices=(8,), goal_weights=(1.0,), reward_bounds=(-_INF, 0.0),
+    source="gymnasium==1.4.0 assets/half_cheetah.xml",
+    description="half-cheetah runs at a target velocity U(-6, 6) (5.5 (3), B.1.6)",
+)
+_register(
+    AntPos, "ant_pos", horizon=50, obs_dim=29, act_dim=8,
+    goal_components=("x", "y"), goal_indices=(0, 1), goal_weights=(1.0, 1.0), reward_bounds=(-_INF, 0.0),
+    source="gymnasium==1.4.0 assets/ant.xml, gears 150 -> 30",
+    description="ant (gear 30) walks to a target xy in a 6x6 square (5.5 (4), B.1.6)",
+)
+_register(
+    AntPosVel, "ant_posvel", horizon=50, obs_dim=31, act_dim=8,
+    goal_components=("x", "y", "dx", "dy"), goal_indices=(0, 1, 29, 30), goal_weights=(0.1, 0.1, 0.9, 0.9),
+    reward_bounds=(-_INF, 0.0), source="gymnasium==1.4.0 assets/ant.xml, gears 150 -> 30",
+    description="ant reaches a target xy (1x1) and xy-velocity (0.05x0.05) (5.5 (5), B.1.6)",
+)
