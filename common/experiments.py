@@ -18,7 +18,7 @@ from typing import Any
 
 from common import tasks
 from common.config import ConfigError, replace
-from common.ddpg import DDPG, ddpg_config
+from common.ddpg import DDPG, DDPGConfig, ddpg_config
 from common.loop import LoopConfig, flat_obs, run
 from common.sweep import Cell, Experiment, Grid, Metric
 
@@ -44,7 +44,13 @@ def run_ddpg(task: str, seed: int, preset: str, agent_overrides: Mapping[str, An
              loop_cfg: LoopConfig, run_dir: str | Path, resume: bool, record: Mapping[str, Any],
              meta: dict | None = None) -> dict:
     """One DDPG run of ``task`` into ``run_dir`` (resumable); returns the last metrics row."""
-    cfg = ddpg_config(preset, **agent_overrides)
+    return run_ddpg_cfg(task, seed, preset, ddpg_config(preset, **agent_overrides), loop_cfg, run_dir, resume, record,
+                        meta)
+
+
+def run_ddpg_cfg(task: str, seed: int, preset: str, cfg: DDPGConfig, loop_cfg: LoopConfig, run_dir: str | Path,
+                 resume: bool, record: Mapping[str, Any], meta: dict | None = None) -> dict:
+    """:func:`run_ddpg` with the resolved config ``cfg`` (``preset``: the name its record keeps)."""
     probe = tasks.make(task, seed=seed)
     obs_dim, act_dim = flat_obs(probe.reset(seed=seed)[0]).shape[0], probe.action_space.shape[0]
     probe.close()

@@ -1,6 +1,6 @@
 """One run's lifecycle, the bookkeeping every training loop shares (issue 19).
 
-    life = Lifecycle.open(run_dir, record, columns, resume=..., total=..., name=...)
+    life = Lifecycle.open(run_dir, record, columns, resume=..., total=..., progress_every_s=..., name=...)
     if life.finished is not None: return life.finished         # a done run: its last metrics row
     ckpt = life.restore()                                       # None, or the latest checkpoint (metrics.csv
     ...  rebuild the loop's state from ckpt.tree / ckpt.sub     #   brought back to it, the resume line printed)
@@ -125,22 +125,22 @@ class Lifecycle:
     log: runs.MetricsLog | None
     finished: dict | None
     total: int
+    progress_every_s: float  # the loop config's (every loop's config has the field; 0: no progress lines)
     name: str = ""
     step_column: str = "env_steps"
-    progress_every_s: float = 30.0
     _t0: float = field(default=0.0, repr=False)
     _last_print: tuple[float, int] = field(default=(0.0, 0), repr=False)
 
     @classmethod
     def open(cls, run_dir: str | Path, record: dict, columns: Sequence[str], *, resume: bool, total: int,
-             meta: dict | None = None, name: str = "", step_column: str = "env_steps",
-             progress_every_s: float = 30.0) -> Lifecycle:
+             progress_every_s: float, meta: dict | None = None, name: str = "",
+             step_column: str = "env_steps") -> Lifecycle:
         """Open or resume ``run_dir`` (:func:`open_run`: the config check); ``finished`` is the last metrics
         row of a run that is already done, and then nothing else may be called."""
         run_dir = Path(run_dir)
         finished = open_run(run_dir, record, resume, meta)
         log = None if finished is not None else runs.MetricsLog(run_dir / "metrics.csv", columns)
-        return cls(run_dir, log, finished, total, name, step_column, progress_every_s)
+        return cls(run_dir, log, finished, total, progress_every_s, name, step_column)
 
     @property
     def ckpt_dir(self) -> Path:
@@ -220,8 +220,9 @@ class Lifecycle:
                  f"ETA {hms((self.total - step) / max(rate, 1e-9))}{extra}")
         self._last_print = (now, step)
 
-    def fail(self, msg: str, state: str = "failed") -> None:
-        """Record ``state`` with ``msg`` in status.json (the caller raises)."""
+    def set_status(self, state: str, msg: str) -> None:
+        """Record ``state`` with ``msg`` in status.json (for "failed", the caller raises; "running" with a message
+        reports a fault the run survives)."""
         runs.write_status(self.run_dir, state, msg)
 
     def diverged(self, msg: str) -> None:

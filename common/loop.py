@@ -219,8 +219,7 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
     ``record`` (the resolved config) goes to ``config.json``; a resumed run must have the same one.
     ``meta`` (e.g. the command line) goes to ``meta.json`` beside versions, git state and machine.
     """
-    env = make_env(seed)
-    eval_env = make_env(seed + 1_000_003)
+    env = make_env(seed)  # (its spaces give the columns; the evaluation env is built once the run is to train)
     if not isinstance(env.action_space, gym.spaces.Box):
         raise ConfigError(f"the loop needs a Box action space, the task has {env.action_space}")
     goal_task = isinstance(env.observation_space, gym.spaces.Dict)  # goal tasks also log the final distance
@@ -229,7 +228,9 @@ def run(agent: Agent, make_env: Callable[[int], gym.Env], cfg: LoopConfig, run_d
                           resume=resume, total=cfg.total_steps, meta=meta, name=name,
                           progress_every_s=cfg.progress_every_s)
     if life.finished is not None:
+        env.close()
         return life.finished
+    eval_env = make_env(seed + 1_000_003)
     to_env = action_map(env.action_space)
     obs, _ = env.reset(seed=seed)
     obs_dim = int(np.prod(obs_fn(obs).shape))

@@ -306,6 +306,8 @@ class Experiment:
     - ``grids``: budget name (a subset of :data:`BUDGETS`) -> :class:`Grid`.
     - ``paper_numbers``: ``{(task, method): {quantity: value}}`` from the thesis, quantities
       among ``metric.quantities``; cells the thesis reports but we do not run may appear.
+    - ``methods``: the method table its cells look their method up in (``common.methods.Method`` by
+      name; a chapter's ``METHODS`` or part of it): every grid's methods must be keys of it.
     """
 
     name: str
@@ -315,6 +317,7 @@ class Experiment:
     metric: Metric
     description: str = ""
     paper_numbers: Mapping[tuple[str, str], Mapping[str, float]] = FrozenMap()
+    methods: Mapping[str, Any] = FrozenMap()
 
     def __post_init__(self) -> None:
         _check_name("experiment", self.name)
@@ -332,6 +335,12 @@ class Experiment:
             if not isinstance(g, Grid):
                 raise SweepError(f"experiment {self.name!r}: grids[{b!r}] is a {type(g).__name__}, not a Grid")
         object.__setattr__(self, "grids", FrozenMap({b: grids[b] for b in BUDGETS if b in grids}))
+        if self.methods:
+            for b, g in self.grids.items():
+                unknown = [m for m in g.methods if m not in self.methods]
+                if unknown:
+                    raise SweepError(f"experiment {self.name!r}: the {b} grid's methods {unknown} are not in its "
+                                     f"method table; known: {sorted(self.methods)}")
         if not isinstance(self.metric, Metric):
             raise SweepError(f"experiment {self.name!r}: metric must be a Metric, got {self.metric!r}")
         numbers: dict[tuple[str, str], Mapping[str, float]] = {}

@@ -17,11 +17,19 @@ import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import tyro
 
 from common import runs, sweep, tasks
-from common.config import ConfigError, check_experiment_flags, check_replay_capacity, check_seed, replace
+from common.config import (
+    ConfigError,
+    check_experiment_flags,
+    check_flag_groups,
+    check_replay_capacity,
+    check_seed,
+    replace,
+)
 from common.ddpg import PRESETS, DDPGConfig, ddpg_config
 from common.experiments import EXPERIMENTS, run_ddpg, split_overrides
 from common.loop import DivergedError, LoopConfig
@@ -85,9 +93,8 @@ def _main(argv: list[str], experiment: Experiment, prog: str, description: str) 
                    {"paper": experiment.paper, "experiment": experiment.name, "budget": args.budget},
                    meta={"command": f"{prog} " + " ".join(argv)})
     plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"DDPG ({args.preset}) on {args.task}, seed {args.seed}")
-    dist = f", final distance to goal {row['eval_final_distance']}" if row.get("eval_final_distance") else ""
-    print(f"final eval return {row.get('eval_return')}{dist} after {row.get('env_steps')} env steps; "
-          f"metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+    dist = f"; final distance to the goal {row['eval_final_distance']}" if row.get("eval_final_distance") else ""
+    print_summary(row, run_dir, dist)
     return 0
 
 
@@ -116,6 +123,82 @@ def pre_parse(argv: list[str], args_cls: type, names: tuple[str, ...] = ("method
     for name in names:
         pre.add_argument(f"--{name}", default=getattr(args_cls, name))
     return pre.parse_known_args(argv)[0]
+
+
+def method_argv(argv: list[str]) -> list[str]:
+    """``argv`` with a leading method name (the subcommand form ``train.py imr-tvlg --task ...``) written as
+    ``--method imr-tvlg``; otherwise unchanged."""
+    return ["--method", argv[0], *argv[1:]] if argv and not argv[0].startswith("-") else list(argv)
+
+
+def method_args(base: type, configs: Mapping[str, Any], **values: Any) -> Any:
+    """The flags of one method: an instance of a subclass of ``base`` (a chapter's ``Args``: the run flags) with one
+    field per config group the method reads (``configs``: ``common.methods.Method.resolve``'s), so that ``--help``
+    shows only the method's own settings and tyro parses only those groups."""
+    cls = dataclasses.make_dataclass(base.__name__, [(g, type(c), dataclasses.field(default=c)) for g, c in configs.items()],
+                                     bases=(base,), frozen=True)
+    cls.__doc__ = base.__doc__
+    return cls(**values, **configs)
+
+
+def parse_method_cli(argv: list[str], defaults: Callable[[list[str]], tuple[Any, Any]], all_groups: tuple[str, ...],
+                     prog: str, description: str) -> tuple[Any, Any, tuple[str, ...]]:
+    """A chapter CLI's parse: ``defaults(argv) -> (method, method_args instance)`` (the pre-parsed method, task and
+    budget), a flag of a group the method does not read refused in one line (``check_flag_groups``; not with
+    ``--experiment``, whose own check names the flags its grid sets), then tyro's parse. Returns ``(method, args,
+    its groups)``."""
+    m, default = defaults(argv)
+    groups = tuple(m.configs(default.task))
+    if not any(a == "--experiment" or a.startswith("--experiment=") for a in argv):
+        check_flag_groups(argv, groups, all_groups, m.name)
+    return m, tyro.cli(type(default), default=default, args=argv, prog=prog, description=description), groups
+
+
+@dataclass(frozen=True)
+class ChapterCLI:
+    """What the three chapter CLIs share: ``train.py [METHOD] [--method M] [flags]`` parsed per method
+    (:func:`parse_method_cli`), ``--experiment NAME`` through the sweep (:func:`run_experiment`), the seed checked,
+    user errors as one line (:func:`guarded`); ``body(method, args, groups, argv) -> exit code`` does the rest."""
+
+    prog: str
+    description: str
+    defaults: Callable[[list[str]], tuple[Any, Any]]
+    groups: tuple[str, ...]
+    experiments: Mapping[str, Experiment]
+    grids_file: str
+
+    def main(self, argv: list[str] | None, body: Callable[..., int]) -> int:
+        argv = method_argv(sys.argv[1:] if argv is None else argv)
+        return guarded(lambda: self._main(argv, body))
+
+    def _main(self, argv: list[str], body: Callable[..., int]) -> int:
+        m, args, groups = parse_method_cli(argv, self.defaults, self.groups, self.prog, self.description)
+        if args.experiment:
+            return run_experiment(args.experiment, argv, self.experiments, self.grids_file, args.budget, args.workers,
+                                  args.runs_root)
+        check_seed(args.seed)
+        return body(m, args, groups, argv)
+
+
+def run_single(m: Any, args: Any, groups: tuple[str, ...], paper: str, prog: str, argv: list[str]) -> tuple[dict, Path]:
+    """One run of method ``m`` with the parsed ``args`` into ``<runs_root>/<paper>/single/<task>/<method>/seed<k>``;
+    returns ``(the last metrics row, the run folder)``."""
+    run_dir = runs.run_dir(args.runs_root, paper, SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+    row = m.run(args.task, args.seed, {g: getattr(args, g) for g in groups}, run_dir, args.resume,
+                {"paper": paper, "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
+                {"command": f"{prog} " + " ".join(argv)})
+    return row, run_dir
+
+
+def print_summary(row: Mapping[str, Any], run_dir: Path, measures: str = "") -> None:
+    """The final line every CLI prints: the last evaluation, the budget run, the chapter's own ``measures``
+    (e.g. the final distance to the goal), and where the metrics and the curve are."""
+    print(f"final eval return {row.get('eval_return')} (train return {row.get('train_return')}) after "
+          f"{row.get('env_steps')} env steps{measures}; metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+
+
+SINGLE_RUN_EXPERIMENT = "single"
+"""The experiment folder of a chapter CLI's single runs: ``runs/<paper>/single/<task>/<method>/seed<k>``."""
 
 
 def guarded(body: Callable[[], int]) -> int:

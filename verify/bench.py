@@ -622,8 +622,8 @@ def ch4_section(dur: Durations) -> dict:
     env = tasks.bench_steps(CH4_TASK, seconds=2 * dur.mj_seconds)
     for m in CH4_METHODS:
         cfg = hparams.ipg_config(CH4_TASK, m)
-        lcfg = BatchLoopConfig(total_steps=cfg.batch_size * dur.ch4_iterations, eval_every=1, eval_episodes=1,
-                               checkpoint_every=10 ** 6, progress_every_s=0.0)
+        lcfg = BatchLoopConfig(total_steps=cfg.batch_size * dur.ch4_iterations, eval_every_iterations=1, eval_episodes=1,
+                               checkpoint_every_iterations=10 ** 6, progress_every_s=0.0)
         _progress(f"ch4 {m}: {dur.ch4_iterations} iterations of {cfg.batch_size} steps on {CH4_TASK}")
         with tempfile.TemporaryDirectory() as d:
             run_ipg(CH4_TASK, cfg, lcfg, Path(d) / "run", 0, {"budget": "bench"})

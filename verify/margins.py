@@ -144,8 +144,8 @@ def qprop_run_fn(method: str) -> Callable[[int, Path], None]:
         from papers.qprop_ipg.hparams import ipg_config
 
         cfg = ipg_config(DDPG_TASK, method, **QPROP_SMALL)
-        lcfg = loop.BatchLoopConfig(total_steps=cfg.batch_size * iters, eval_every=2, eval_episodes=2,
-                                    checkpoint_every=2, progress_every_s=0.0)
+        lcfg = loop.BatchLoopConfig(total_steps=cfg.batch_size * iters, eval_every_iterations=2, eval_episodes=2,
+                                    checkpoint_every_iterations=2, progress_every_s=0.0)
         loop.run_ipg(DDPG_TASK, cfg, lcfg, d, seed, {"budget": "test"})
 
     return run

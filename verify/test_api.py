@@ -31,8 +31,8 @@ CASES = {
     "ch3_naf": Case("naf", "cartpole", _LOOP),  # common.loop
     "ch3_algorithm2": Case("naf", "reacher_single", _LOOP),  # papers/naf_icml16/mb_loop.py
     "ch3_async": Case("w1", "reacher7dof", {"async.total_updates": 200, "async.learning_starts": 100,
-                                            "async.eval_every": 100, "async.checkpoint_every": 100}),
-    "ch4_trpo": Case("trpo-pi", "HalfCheetah-v5", {"loop.total_steps": 2000, "loop.checkpoint_every": 1}),  # qprop_ipg/loop.py
+                                            "async.eval_every_updates": 100, "async.checkpoint_every_updates": 100}),
+    "ch4_trpo": Case("trpo-pi", "HalfCheetah-v5", {"loop.total_steps": 2000, "loop.checkpoint_every_iterations": 1}),  # qprop_ipg/loop.py
     "ch5_tdm": Case("tdm", "reacher7dof", {**_LOOP, "loop.total_steps": 200, "loop.eval_every": 200}),  # Eq. 5.8
     "ch5_her": Case("her", "pusher2d", _LOOP),
     "ch5_model_based": Case("model_based", "pusher2d", _LOOP),  # its updates start after 200 random steps

@@ -90,6 +90,24 @@ def test_a_flag_the_method_does_not_read_is_an_error(cli, argv, message, tmp_pat
     _no_run_folder(tmp_path)
 
 
+@pytest.mark.parametrize("cli, method, own, other", [
+    ("naf", "imr-tvlg", ("naf", "mb", "loop"), "ddpg"), ("naf", "ddpg", ("ddpg", "loop"), "naf"),
+    ("qprop", "ddpg", ("ddpg", "loop"), "ipg"), ("tdm", "model_based", ("mb", "loop"), "tdm"),
+])
+def test_the_method_comes_first_as_a_subcommand_and_shows_only_its_groups(cli, method, own, other, tmp_path, capsys):
+    """``train.py METHOD ...`` is ``--method METHOD``; ``--help`` lists the method's config groups and no other
+    (common.train.method_args), and another group's flag is one error line naming the method."""
+    with pytest.raises(SystemExit) as e:
+        CLIS[cli].main([method, "--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and all(f"{g} options" in out for g in own) and f"{other} options" not in out, out
+    rc = CLIS[cli].main([method, "--runs-root", str(tmp_path), f"--{other}.anything", "1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith(f"error: --{other}.anything does not apply to method {method!r}"), err
+    with pytest.raises(Started):  # the subcommand form runs the method
+        CLIS[cli].main([method, "--runs-root", str(tmp_path), "--budget", "smoke"])
+
+
 @pytest.mark.parametrize("cli, experiment, argv, flags", [
     ("naf", "table_3_2", ["--naf.lr", "1e-2"], "--naf.lr"),
     ("naf", "table_3_2", ["--seed=3", "--task", "peg", "--method", "ddpg"], "--seed, --task, --method"),

@@ -33,7 +33,7 @@ def test_two_collectors_feed_the_trainer_and_a_killed_one_is_reported(tmp_path):
             procs[0].join(timeout=10)
             killed["at"] = updates
 
-    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=900, eval_every=300, **FAST)
+    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=900, eval_every_updates=300, **FAST)
     run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0, on_update=kill_first)
     status = runs.read_status(tmp_path)
     meta = json.loads((tmp_path / "meta.json").read_text())
@@ -47,7 +47,7 @@ def test_two_collectors_feed_the_trainer_and_a_killed_one_is_reported(tmp_path):
 
 
 def test_resume_after_a_crash_continues_from_the_checkpoint(tmp_path):
-    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=600, eval_every=200, checkpoint_every=200, **FAST)
+    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=600, eval_every_updates=200, checkpoint_every_updates=200, **FAST)
 
     def crash(updates, procs):
         if updates >= 300:
@@ -68,7 +68,7 @@ def test_async_naf_learns_cartpole(tmp_path):
     # -1.32 or better at one of 8,000 / 9,000 / 10,000 steps, from -1.99 to -2.24 untrained; at ~4,000
     # steps (the old length of this test) they were still within noise of the start, and arrival order
     # makes an async run a different draw every time.
-    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=45_000, eval_every=5_000, time_scale=4.0,
+    cfg = AsyncConfig(task="cartpole", workers=1, total_updates=45_000, eval_every_updates=5_000, time_scale=4.0,
                       learning_starts=1_000, eval_episodes=5, progress_every_s=0.0)
     run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0)
     m = _metrics(tmp_path)

@@ -53,10 +53,11 @@ def test_naf_p_runs_through_the_loop(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--method", "nafx"], "unknown method 'nafx'; known: ['naf', 'naf_p', 'ddpg']"),
+    (["--method", "nafx"], "unknown chapter-3 method 'nafx'; known: ['ddpg', "),
     (["--task", "HalfCheetah-v5"], "unknown chapter-3 task 'HalfCheetah-v5'"),
     (["--experiment", "table_9"], "unknown experiment 'table_9'"),
-    (["--method", "imr-gp"], "an Algorithm 2 method '<label>-<model>'"),
+    (["--method", "imr-gp"], "'imr-true', 'imr-true-bn0'"),  # the typed table's names, no grammar
+    (["--method", "imr-tvlg", "--task", "reacher", "--ddpg.tau", "0.1"], "--ddpg.tau does not apply to method 'imr-tvlg'"),
     (["--task", "reacher_single", "--method", "naf"], "is for the Algorithm 2 methods"),
 ])
 def test_train_cli_bad_input(tmp_path, args, needle):
@@ -83,7 +84,8 @@ def test_experiment_grids_match_the_thesis():
     sweep = EXPERIMENTS["sweep_3_3_1"].grids["local"]
     assert len(sweep.methods) == 18 + 18  # NAF and DDPG at all 18 points (batch norm on and off)
     ddpg_bn = [c for c in EXPERIMENTS["sweep_3_3_1"].cells("local") if c.method.startswith("ddpg-bn1")]
-    assert len(ddpg_bn) == 9 and all(c.overrides_dict["agent.batch_norm"] is True for c in ddpg_bn)
+    assert len(ddpg_bn) == 9 and all(EXPERIMENTS["sweep_3_3_1"].methods[c.method].configs(c.task)["ddpg"].batch_norm
+                                     for c in ddpg_bn)
     naf_p = [c for c in EXPERIMENTS["fig_3_3"].cells("local") if c.method == "naf_p"]
     assert naf_p and all(c.overrides_dict["loop.total_steps"] == 70_000 for c in naf_p)  # past the 50,000 switch
 
@@ -125,22 +127,32 @@ def test_train_cli_runs_algorithm_2_on_the_single_target_reacher(tmp_path):
 
 def test_algorithm_2_and_async_grids():
     from common.config import ConfigError
-    from common.tvlg import TVLGConfig
     from papers.naf_icml16.async_naf import workers_of
-    from papers.naf_icml16.experiments import EXPERIMENTS, TABLE_3_3_NUMBERS, base_task, mb_method
+    from papers.naf_icml16.experiments import ALGORITHM_2, EXPERIMENTS, METHODS, TABLE_3_3_NUMBERS, base_task
 
-    assert mb_method("naf") == ("naf_mb", "true", {}, {})
-    assert mb_method("imr_ilqg_0.5-tvlg") == ("imr_ilqg_0.5", "tvlg", {}, {})
-    assert mb_method("imr-tvlg-off20") == ("imr", "tvlg", {"imagination_off_episode": 20}, {})
-    assert mb_method("naf-bn0") == ("naf_mb", "true", {}, {"batch_norm": False})
-    assert mb_method("imr-tvlg-gmm-bn0") == ("imr", "tvlg", {"tvlg": TVLGConfig(prior="gmm")}, {"batch_norm": False})
-    for bad in ("imr-true-gmm", "naf-gmm"):
-        with pytest.raises(ConfigError, match="gmm \\(TVLG only\\)"):
-            mb_method(bad)
-    with pytest.raises(ConfigError, match="unknown option 'bn2'"):
-        mb_method("imr-true-bn2")
-    with pytest.raises(ConfigError, match="unknown Algorithm 2 method"):
-        mb_method("imr-gp")
+    def alg2(name, task="reacher_single"):  # (record's label, model, the fields that differ from the label's presets)
+        c = ALGORITHM_2[name].configs(task)
+        return c["mb"].model, c["mb"].imagination_off_episode, c["mb"].tvlg.prior, c["naf"].batch_norm
+
+    assert alg2("naf") == alg2("naf_mb-true") == ("true", None, "none", True)
+    assert ALGORITHM_2["naf"].configs("reacher_single")["mb"].rollout_length == 0  # NAF alone: no imagination
+    assert alg2("imr_ilqg_0.5-tvlg") == ("tvlg", None, "none", True)
+    assert ALGORITHM_2["imr_ilqg_0.5-tvlg"].configs("reacher")["mb"].ilqg_fraction == 0.5
+    assert alg2("imr-tvlg-off20") == ("tvlg", 20, "none", True)
+    assert alg2("naf-bn0") == ("true", None, "none", False)
+    assert alg2("imr-tvlg-gmm-bn0") == ("tvlg", None, "gmm", False)
+    assert ALGORITHM_2["naf-bnjoint"].configs("reacher")["naf"].bn_target_mode == "joint"
+    assert ALGORITHM_2["imr-true-mix"].configs("reacher")["mb"].mix_minibatches
+    # typed methods, no name grammar: a name that is not in the table is an error naming the known ones
+    for bad in ("imr-true-gmm", "naf-gmm", "imr-true-bn2", "imr-gp", "naf-off20"):
+        assert bad not in ALGORITHM_2 and bad not in METHODS
+    from common.methods import lookup
+    with pytest.raises(ConfigError, match="unknown chapter-3 method 'imr-gp'; known: .*'imr-tvlg'"):
+        lookup(METHODS, "imr-gp", "chapter-3")
+    with pytest.raises(ConfigError, match="runs on"):
+        METHODS["naf"].configs("reacher_single")  # Algorithm 1 runs on the ten Table 3.1 domains
+    # every grid's method is in its experiment's table (common.sweep.Experiment checks it when built)
+    assert all(set(g.methods) <= set(e.methods) for e in EXPERIMENTS.values() if e.methods for g in e.grids.values())
     assert base_task("reacher_single") == ("reacher", {"single_target": True}) and base_task("peg") == ("peg", {})
     # Table 3.3: 3 domains x 5 columns; ImR,1 on reacher: -0.548 after 90 episodes
     assert len(TABLE_3_3_NUMBERS) == 15
@@ -160,5 +172,5 @@ def test_algorithm_2_and_async_grids():
     f37 = EXPERIMENTS["fig_3_7"].cells("local")
     assert sorted({workers_of(c.method) for c in f37}) == [1, 2, 4] and len(f37) == 15  # 3 x 5 seeds
     assert all(c.overrides_dict["async.time_scale"] == 1.0 for c in f37)  # the robots' 20 Hz / 100 Hz
-    with pytest.raises(ConfigError, match="w<workers>"):
+    with pytest.raises(ConfigError, match="unknown asynchronous NAF method 'w0'; known: \\['w1', 'w2', 'w4'\\]"):
         workers_of("w0")

@@ -21,8 +21,8 @@ SMALL = margins.QPROP_SMALL
 
 def _run(method, d, iters, seed=0, resume=False, **kw):
     cfg = ipg_config(PENDULUM, method, **{**SMALL, **kw})
-    lcfg = loop.BatchLoopConfig(total_steps=cfg.batch_size * iters, eval_every=2, eval_episodes=2,
-                                checkpoint_every=2, progress_every_s=0.0)
+    lcfg = loop.BatchLoopConfig(total_steps=cfg.batch_size * iters, eval_every_iterations=2, eval_episodes=2,
+                                checkpoint_every_iterations=2, progress_every_s=0.0)
     loop.run_ipg(PENDULUM, cfg, lcfg, d, seed, {"budget": "test"}, resume=resume)
     return runs.read_metrics(d / "metrics.csv")
 

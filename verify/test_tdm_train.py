@@ -133,11 +133,11 @@ def test_grids_follow_the_thesis():
     e = experiments.EXPERIMENTS
     paper = e["fig_5_2"].grids["paper"]
     assert set(paper.tasks) == set(experiments.TASKS) and len(paper.seeds) == 3  # Fig. 5.2: 5 tasks, 3 seeds
-    taus = {dict(v)["tdm.max_tau"] for _, v in e["fig_5_3b"].grids["paper"].method_overrides}
+    m = e["fig_5_3b"].methods
+    taus = {m[v].configs("pusher2d")["tdm"].max_tau for v in e["fig_5_3b"].grids["paper"].methods}
     assert {15, 25, 49} <= taus  # B.1.2's tau_max grid {15, 25, H - 1} on the pusher (H = 50)
-    scalar = dict(dict(e["fig_5_3a"].grids["paper"].method_overrides)["tdm_scalar"])
-    assert scalar == {"tdm.vectorized": False}
-    i_values = {dict(v)["agent.updates_per_step"] for _, v in e["fig_b_1"].grids["paper"].method_overrides}
+    assert m["tdm_scalar"].changes == {"tdm": {"vectorized": False}} and "tdm_scalar" in e["fig_5_3a"].grids["paper"].methods
+    i_values = {m[v].configs("ant_pos")["ddpg"].updates_per_step for v in e["fig_b_1"].grids["paper"].methods}
     assert {1, 5, 10} <= i_values  # B.1.2's I grid
     t, d = hparams.tdm_configs("ant_pos")
     assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position (REFERENCE.md)
@@ -147,7 +147,7 @@ def test_grids_follow_the_thesis():
     t, d = hparams.tdm_configs("reacher7dof")
     assert t.extraction == "eq_5_9" and d.updates_per_step == 25  # rlkit reacher_7dof: Eq. 5.9 goal, I = 25
     local = dict(dict(e["fig_5_2"].grids["local"].method_overrides)["tdm"])
-    assert "agent.updates_per_step" not in local  # the local budget is the authors' reacher run: the preset's I = 25
+    assert "ddpg.updates_per_step" not in local  # the local budget is the authors' reacher run: the preset's I = 25
 
 
 def test_evaluate_cli_reloads_a_tdm_checkpoint(short_run, capsys):
@@ -202,7 +202,9 @@ def test_threads_flag_sets_xla_threads_for_the_run_and_restores_them(monkeypatch
         seen.append(train.os.environ.get("XLA_FLAGS", ""))
         return {"env_steps": 0}
 
-    monkeypatch.setattr(train, "run_one", fake_run_one)
+    import dataclasses
+
+    monkeypatch.setattr(train, "METHODS", {**train.METHODS, "tdm": dataclasses.replace(train.METHODS["tdm"], run=fake_run_one)})
     monkeypatch.setattr(train, "plot_distance", lambda *a, **k: None)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
     base = ["--runs-root", str(tmp_path), "--budget", "smoke"]

@@ -17,7 +17,7 @@ learning speed" (Fig. 3.7). The simulation analogue here:
   (online network and batch-norm statistics, one flat float32 vector) into a
   ``multiprocessing.shared_memory`` block with a version counter, which collectors copy before
   their next step when the version changed;
-- every ``eval_every`` updates the trainer runs ``eval_episodes`` deterministic test episodes on
+- every ``eval_every_updates`` updates the trainer runs ``eval_episodes`` deterministic test episodes on
   its own task instance (training pauses meanwhile, as the robots' "periodic policy evaluation",
   3.4.2) and logs a row of metrics.csv;
 - a collector that dies is reported (progress line, the ``workers_alive`` column, status message)
@@ -27,13 +27,14 @@ Throttling both sides to fixed rates keeps the thesis's ratio of data to updates
 collector step at one worker) independent of how fast this machine is, as long as it keeps up:
 the achieved rates are logged (``updates_per_s``, ``steps_per_s``); a trainer slower than its cap
 just updates less often per collected step. Run folders follow ``common.loop.run`` (config.json,
-meta.json, status.json, metrics.csv, checkpoints every ``checkpoint_every`` updates with the agent,
+meta.json, status.json, metrics.csv, checkpoints every ``checkpoint_every_updates`` updates with the agent,
 the replay and the counters); a killed run resumes from its last checkpoint with fresh collectors
 (async runs are not bitwise reproducible: arrival order depends on timing).
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -49,10 +50,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from common import runs, tasks
+from common import methods, runs, tasks
 from common.config import ConfigError, hp, replace, validate
 from common.lifecycle import Lifecycle
 from common.loop import Carry, action_map, evaluate, metric_means, metric_zeros, scan_updates
+from common.methods import Method, lookup
 from common.replay import replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.naf import NAF
@@ -77,9 +79,9 @@ class AsyncConfig:
     total_updates: int = hp(30_000, lo=1)
     learning_starts: int = hp(1_000, lo=1)  # transitions before the first update (the chapter-3 loop's local value)
     replay_capacity: int = hp(200_000, lo=1)
-    eval_every: int = hp(1_000, lo=1)  # updates between test rows
+    eval_every_updates: int = hp(1_000, lo=1)  # updates between test rows
     eval_episodes: int = hp(10, lo=1)
-    checkpoint_every: int = hp(10_000, lo=1)  # updates
+    checkpoint_every_updates: int = hp(10_000, lo=1)  # updates
     progress_every_s: float = hp(30.0, lo=0.0)
 
     def __post_init__(self):
@@ -190,7 +192,7 @@ def _report_dead(procs: list, host: dict, life: Lifecycle) -> None:
             msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
                    f"training goes on with {alive} collector(s)")
             life.say(msg)
-            life.fail(msg, state="running")
+            life.set_status("running", msg)
 
 
 @runs.exclusive
@@ -266,8 +268,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     t_train0, u_train0 = None, host["updates"]
     last_row_t = time.perf_counter()
     last_row = (host["updates"], host["env_steps"])
-    next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
-    next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    next_eval = (host["updates"] // cfg.eval_every_updates + 1) * cfg.eval_every_updates
+    next_ckpt = (host["updates"] // cfg.checkpoint_every_updates + 1) * cfg.checkpoint_every_updates
 
     def log_row(carry: Carry) -> Carry:
         """Test the greedy policy (training pauses), append a metrics row."""
@@ -302,7 +304,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 if all(p.exitcode is not None for p in procs) and q.empty():
                     msg = (f"every collector died before learning_starts = {cfg.learning_starts} transitions arrived "
                            f"({host['env_steps']}); exit codes {[p.exitcode for p in procs]}")
-                    life.fail(msg)
+                    life.set_status("failed", msg)
                     raise RuntimeError(msg)
                 time.sleep(0.005)
                 continue
@@ -325,9 +327,9 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 publish()
             if host["updates"] >= next_eval or host["updates"] == cfg.total_updates:
                 carry = log_row(carry)
-                next_eval = (host["updates"] // cfg.eval_every + 1) * cfg.eval_every
+                next_eval = (host["updates"] // cfg.eval_every_updates + 1) * cfg.eval_every_updates
             if host["updates"] >= next_ckpt:
-                next_ckpt = (host["updates"] // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                next_ckpt = (host["updates"] // cfg.checkpoint_every_updates + 1) * cfg.checkpoint_every_updates
                 _save(life, carry, replay, host)
             life.progress(host["updates"], extra=f"; {host['env_steps']} env steps")
     finally:
@@ -357,25 +359,32 @@ def _save(life: Lifecycle, carry: Carry, replay, host: dict) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def workers_of(method: str) -> int:
-    """``w<N>`` -> N (the fig_3_7 grid's method names)."""
-    if not (method.startswith("w") and method[1:].isdigit() and int(method[1:]) >= 1):
-        raise ConfigError(f"async NAF method {method!r} must be 'w<workers>', e.g. w1, w2, w4")
-    return int(method[1:])
+def _run(task: str, seed: int, configs, run_dir: str | Path, resume: bool, record, meta: dict | None = None, *,
+         method: str) -> dict:
+    """One asynchronous NAF run of ``task`` (``configs``: ``naf`` the learner, ``async`` the collectors and trainer)."""
+    return run_async(configs["naf"], configs["async"], run_dir, seed, record, resume=resume,
+                     name=f"{task}/{method}/seed{seed}", meta=meta)
+
+
+def _presets(task: str, *, workers: int) -> dict:
+    return {"naf": hparams.naf_config("naf"), "async": replace(AsyncConfig(), {"task": task, "workers": workers})}
+
+
+METHODS: dict[str, Method] = {
+    f"w{n}": Method(f"w{n}", functools.partial(_run, method=f"w{n}"), functools.partial(_presets, workers=n),
+                    f"asynchronous NAF with {n} collector process{'es' if n > 1 else ''} (Fig. 3.7)")
+    for n in (1, 2, 4)}
+"""fig_3_7's methods: 1, 2 and 4 collectors (typed ``common.methods.Method``; their groups ``naf``, ``async``)."""
+
+
+def workers_of(method: str, task: str = "reacher7dof") -> int:
+    """The number of collector processes of a :data:`METHODS` name (``w2`` -> 2)."""
+    return lookup(METHODS, method, "asynchronous NAF").configs(task)["async"].workers
 
 
 def run_cell(cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """The sweep's entry point for fig_3_7 cells; overrides ``agent.<field>`` and ``async.<field>``."""
-    over = dict(cell.overrides_dict)
-    bad = [k for k in over if not k.startswith(("agent.", "async."))]
-    if bad:
-        raise ConfigError(f"fig_3_7 overrides {bad} must be 'agent.<field>' or 'async.<field>'")
-    agent = hparams.naf_config("naf", **{k[6:]: v for k, v in over.items() if k.startswith("agent.")})
-    cfg = replace(AsyncConfig(), {"task": cell.task, "workers": workers_of(cell.method),
-                                  **{k[6:]: v for k, v in over.items() if k.startswith("async.")}})
-    run_async(agent, cfg, run_dir, cell.seed, {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
-              resume=resume, name=f"{cell.task}/{cell.method}/seed{cell.seed}",
-              meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget} --workers 1"})
+    """The sweep's entry point for fig_3_7 cells; overrides ``naf.<field>`` and ``async.<field>``."""
+    methods.run_cell(METHODS, cell, budget, run_dir, resume)
 
 
 def _done_runs(root: Path, budget: str) -> dict[int, list[dict]]:

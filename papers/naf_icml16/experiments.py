@@ -13,22 +13,30 @@
 Every cell runs one sweep point; by default the point of :class:`NAFConfig`'s defaults (batch
 norm off, lr 1e-3, noise 0.3), for DDPG mapped by :func:`hparams.ddpg_overrides`. The thesis
 reports the best of its 18-point sweep per domain; our ``local`` budget runs the default point
-only (README, "What we ran"). A cell's overrides are flat keys: ``algo`` (``naf``, ``naf_p`` or
-``ddpg``; default: the method name), ``agent.<field>`` and ``loop.<field>``.
+only (README, "What we ran"). A cell's method is a typed :class:`common.methods.Method` of
+:data:`ALGORITHM_1` (Algorithm 1, DDPG, the sweep points) or :data:`ALGORITHM_2` (Algorithm 2);
+:data:`METHODS` holds both for single runs. A cell's overrides are the CLI's flags as flat keys
+``<group>.<field>``: ``naf.*`` (:class:`NAFConfig`), ``ddpg.*``, ``mb.*`` (``MBNAFConfig``) and
+``loop.*`` (:class:`common.loop.LoopConfig`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from common import tasks
-from common.config import ConfigError, replace
-from common.experiments import run_ddpg, split_overrides
+from common import methods, tasks
+from common.config import ConfigError
+from common.ddpg import ddpg_config
+from common.experiments import run_ddpg_cfg
 from common.loop import LoopConfig, flat_obs, run
+from common.methods import Method, lookup
 from common.sweep import Cell, Experiment, Grid, Metric
 from papers.naf_icml16 import hparams
+from papers.naf_icml16.async_naf import METHODS as ASYNC_METHODS
 from papers.naf_icml16.naf import NAF
 
 METRIC_NAMES = ("loss", "q_mean", "v_mean", "log_l_diag_max")
@@ -47,37 +55,58 @@ TABLE_3_2_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
                      for m, b, e in (("ddpg", db, de), ("naf", nb, ne))}
 
 
-def run_naf(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any], loop_cfg: LoopConfig,
-            run_dir: str | Path, resume: bool, record: Mapping[str, Any], meta: dict | None = None) -> dict:
-    """One NAF / NAF-P run of ``task`` into ``run_dir`` (resumable); returns the last metrics row."""
-    cfg = hparams.naf_config(method, **agent_overrides)
+# ----------------------------------------------------------------------------- methods
+def _run_naf(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+             record: Mapping[str, Any], meta: dict | None = None, *, method: str) -> dict:
+    """One NAF / NAF-P run (Algorithm 1) of ``task`` into ``run_dir`` (resumable); returns the last metrics row."""
+    cfg = configs["naf"]
     probe = tasks.make(task, seed=seed)
     obs_dim, act_dim = flat_obs(probe.reset(seed=seed)[0]).shape[0], probe.action_space.shape[0]
     probe.close()
     rec = {**record, "task": task, "method": method, "agent": cfg}
     agent = NAF(cfg, obs_dim, act_dim)  # its metric_names: METRIC_NAMES, plus the BN diagnostics if asked for
-    return run(agent, lambda s: tasks.make(task, seed=s), loop_cfg, run_dir, seed,
+    return run(agent, lambda s: tasks.make(task, seed=s), configs["loop"], run_dir, seed,
                rec, agent.metric_names, resume=resume, name=f"{task}/{method}/seed{seed}", meta=meta)
 
 
-def run_one(task: str, seed: int, algo: str, agent_overrides: Mapping[str, Any], loop_cfg: LoopConfig,
-            run_dir: str | Path, resume: bool, record: Mapping[str, Any], meta: dict | None = None) -> dict:
-    """One run of ``algo`` (one of :data:`hparams.METHODS`) at the default sweep point plus overrides."""
-    if algo == "ddpg":
-        over = {**hparams.ddpg_overrides(*hparams.default_point()), **agent_overrides}
-        return run_ddpg(task, seed, hparams.DDPG_PRESET, over, loop_cfg, run_dir, resume, record, meta)
-    if algo in hparams.NAF_METHODS:
-        return run_naf(task, seed, algo, agent_overrides, loop_cfg, run_dir, resume, record, meta)
-    raise ConfigError(f"unknown chapter-3 method {algo!r}; known: {list(hparams.METHODS)}")
+def _run_ddpg(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+              record: Mapping[str, Any], meta: dict | None = None) -> dict:
+    """One DDPG run (the comparison, preset ``ch3``) of ``task``."""
+    return run_ddpg_cfg(task, seed, hparams.DDPG_PRESET, configs["ddpg"], configs["loop"], run_dir, resume, record, meta)
 
 
-# ----------------------------------------------------------------------------- Algorithm 2 cells
+def _naf_presets(task: str, *, method: str) -> dict:
+    return {"naf": hparams.naf_config(method), "loop": LoopConfig()}
+
+
+def _ddpg_presets(task: str) -> dict:  # the DDPG fields of the default sweep point (hparams.ddpg_overrides)
+    return {"ddpg": ddpg_config(hparams.DDPG_PRESET, **hparams.ddpg_overrides(*hparams.default_point())),
+            "loop": LoopConfig()}
+
+
+def _algorithm_1() -> dict[str, Method]:
+    """NAF, NAF-P and DDPG at the default sweep point, and every point of the 3.3.1 sweep for NAF and DDPG."""
+    out = {m: Method(m, functools.partial(_run_naf, method=m), functools.partial(_naf_presets, method=m), doc, tasks=TASKS)
+           for m, doc in (("naf", "NAF (Algorithm 1)"), ("naf_p", "NAF-P: precision-term exploration (3.1.1)"))}
+    out["ddpg"] = Method("ddpg", _run_ddpg, _ddpg_presets, "DDPG, the comparison (preset ch3)", tasks=TASKS)
+    for bn, lr, noise in hparams.sweep_points():
+        for algo, fields in (("naf", hparams.naf_overrides(bn, lr, noise)), ("ddpg", hparams.ddpg_overrides(bn, lr, noise))):
+            name = _point_name(algo, bn, lr, noise)
+            out[name] = out[algo].variant(name, f"{algo} at a 3.3.1 sweep point", **{algo: fields})
+    return out
+
+
+def _point_name(algo: str, bn: bool, lr: float, noise: float) -> str:
+    return f"{algo}-bn{int(bn)}-lr{lr:g}-noise{noise:g}"
+
+
 # Task variants of 3.3.3 ("single-target variants of two of the manipulation tasks"): grid task name ->
 # (registered task, its options).
 TASK_VARIANTS: dict[str, tuple[str, dict]] = {
     "reacher_single": ("reacher", {"single_target": True}),
     "gripper_single": ("gripper", {"object_range": (0.25, 0.25)}),
 }
+MB_TASKS = (*TASKS, *TASK_VARIANTS)
 
 
 def base_task(name: str) -> tuple[str, dict]:
@@ -85,80 +114,87 @@ def base_task(name: str) -> tuple[str, dict]:
     return TASK_VARIANTS.get(name, (name, {}))
 
 
-# Issue 17's candidate batch-norm fixes as method options: batch norm on hidden-layer inputs only, V'(s') with batch
-# statistics (of s' alone, or of one forward over [s; s']), mixed real/imagined minibatches (10:1).
-_BN_FIX_OPTIONS = {"bnhidden": {"bn_layers": "hidden"}, "bntrain": {"bn_target_mode": "train"},
-                   "bnjoint": {"bn_target_mode": "joint"}, "mix": {"mix_minibatches": True}}
+def _run_alg2(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+              record: Mapping[str, Any], meta: dict | None = None, *, label: str) -> dict:
+    """One Algorithm 2 run: ``task`` a Table 3.1 domain or a :data:`TASK_VARIANTS` name, ``label`` a thesis label
+    (``mb_loop.MB_METHODS``), the model ``configs["mb"].model``."""
+    from papers.naf_icml16.mb_loop import run_mb_cfg
+
+    base, task_kwargs = base_task(task)
+    return run_mb_cfg(base, seed, label, configs["mb"], configs["naf"], configs["loop"], run_dir, resume,
+                      {**record, "grid_task": task}, meta=meta, task_kwargs=task_kwargs)
 
 
-def mb_method(name: str) -> tuple[str, str, dict, dict]:
-    """``(mb_loop.MB_METHODS label, model, MBNAFConfig overrides, NAFConfig overrides)`` of an Algorithm 2
-    method name ``<base>[-<option>...]``: base ``naf`` (NAF alone with the model-based hyperparameters, Table
-    3.3's "-") or ``<label>-<model>`` (e.g. ``imr-tvlg``, ``ilqg_0.5-true``); options ``off<N>`` (imagination
-    switched off after N episodes, 3.3.3), ``bn0`` (batch norm off, against 3.3.2's fixed "on"), the batch-norm
-    fixes of issue 17 (``bnhidden``, ``bntrain``, ``bnjoint``, ``mix``: :data:`_BN_FIX_OPTIONS`) and, for TVLG,
-    ``gmm`` (Levine & Abbeel 2014's GMM prior on the fit, ``common.tvlg``; ours, not in the thesis)."""
+def _alg2_presets(task: str, *, label: str, model: str) -> dict:
+    """NAF with the model-based hyperparameters (3.3.2), Algorithm 2's settings of ``label`` on ``task``."""
+    from papers.naf_icml16.mb_loop import mb_agent_config, mb_config
+
+    return {"naf": mb_agent_config(), "mb": mb_config(label, base_task(task)[0], model=model), "loop": LoopConfig()}
+
+
+# Issue 17's candidate batch-norm fixes: batch norm on hidden-layer inputs only, V'(s') with batch statistics (of s'
+# alone, or of one forward over [s; s']), mixed real/imagined minibatches (10:1).
+BN_FIXES = {"bnhidden": {"naf": {"bn_layers": "hidden"}}, "bntrain": {"naf": {"bn_target_mode": "train"}},
+            "bnjoint": {"naf": {"bn_target_mode": "joint"}}, "mix": {"mb": {"mix_minibatches": True}}}
+
+
+def _algorithm_2() -> dict[str, Method]:
+    """Algorithm 2's methods: ``<label>-<model>`` for every thesis label (``mb_loop.MB_METHODS``) and model
+    (``imagination.MODELS``; NAF alone, ``naf_mb``, with the true model, which it never calls), each also with batch
+    norm off (``-bn0``, against 3.3.2's fixed "on"); the grids' variants (imagination off after 20 episodes, 3.3.3;
+    TVLG under Levine & Abbeel 2014's GMM prior, ``common.tvlg``; issue 17's batch-norm fixes, :data:`BN_FIXES`); and
+    the grids' short names ``naf[-<variant>]`` for ``naf_mb-true[-<variant>]`` (Table 3.3's "-")."""
     from common.tvlg import TVLGConfig
     from papers.naf_icml16.imagination import MODELS
     from papers.naf_icml16.mb_loop import MB_METHODS
 
-    parts = name.split("-")
-    if parts[0] == "naf":
-        label, model, opts = "naf_mb", "true", parts[1:]  # no model is used (rollout_length 0, no iLQG episodes)
-    elif len(parts) >= 2 and parts[0] in MB_METHODS and parts[1] in MODELS:
-        label, model, opts = parts[0], parts[1], parts[2:]
-    else:
-        raise ConfigError(f"unknown Algorithm 2 method {name!r}: 'naf' or '<label>-<model>' with label in "
-                          f"{list(MB_METHODS)} and model in {list(MODELS)}, then options -off<N>, -bn0, -gmm")
-    mb, agent = {}, {}
-    for o in opts:
-        if o.startswith("off") and o[3:].isdigit():
-            mb["imagination_off_episode"] = int(o[3:])
-        elif o == "bn0":
-            agent["batch_norm"] = False
-        elif o in _BN_FIX_OPTIONS:  # issue 17's candidate batch-norm fixes (NAFConfig / MBNAFConfig options)
-            (mb if o == "mix" else agent).update(_BN_FIX_OPTIONS[o])
-        elif o == "gmm" and model == "tvlg":  # ("naf" runs model "true")
-            mb["tvlg"] = TVLGConfig(prior="gmm")
-        else:
-            raise ConfigError(f"unknown option {o!r} in Algorithm 2 method {name!r}; known: off<N>, bn0, "
-                              f"{', '.join(_BN_FIX_OPTIONS)}, gmm (TVLG only)")
-    return label, model, mb, agent
+    out: dict[str, Method] = {}
+    for label in MB_METHODS:
+        for model in (("true",) if label == "naf_mb" else MODELS):
+            name = f"{label}-{model}"
+            out[name] = Method(name, functools.partial(_run_alg2, label=label),
+                               functools.partial(_alg2_presets, label=label, model=model),
+                               f"Algorithm 2: {label} with the {model} model", tasks=MB_TASKS)
+    no_bn = {"naf": {"batch_norm": False}}
+    for name in list(out):
+        out[f"{name}-bn0"] = out[name].variant(f"{name}-bn0", out[name].doc + ", batch norm off", **no_bn)
+    gmm = {"mb": {"tvlg": TVLGConfig(prior="gmm")}}
+    for name, base, changes in (("imr-tvlg-off20", "imr-tvlg", {"mb": {"imagination_off_episode": 20}}),
+                                ("imr-tvlg-gmm", "imr-tvlg", gmm), ("imr-tvlg-gmm-bn0", "imr-tvlg-bn0", gmm),
+                                *((f"{b}-{f}", b, c) for b in ("naf_mb-true", "imr-true", "imr-tvlg")
+                                  for f, c in BN_FIXES.items() if f != "mix" or b != "naf_mb-true")):
+        out[name] = out[base].variant(name, f"{out[base].doc}, {name[len(base) + 1:]}", **changes)
+    for name in [n for n in out if n.startswith("naf_mb-true")]:
+        short = "naf" + name[len("naf_mb-true"):]
+        out[short] = dataclasses.replace(out[name], name=short)
+    return out
 
 
-def run_mb_one(task: str, seed: int, method: str, agent_overrides: Mapping[str, Any], mb_overrides: Mapping[str, Any],
-               loop_cfg: LoopConfig, run_dir: str | Path, resume: bool, record: Mapping[str, Any],
-               meta: dict | None = None) -> dict:
-    """One Algorithm 2 run: ``task`` a Table 3.1 domain or a :data:`TASK_VARIANTS` name, ``method`` as :func:`mb_method`."""
-    from papers.naf_icml16.mb_loop import run_mb
-
-    label, model, mb_over, agent_over = mb_method(method)
-    base, task_kwargs = base_task(task)
-    return run_mb(base, seed, label, model, {**agent_over, **agent_overrides}, {**mb_over, **mb_overrides}, loop_cfg,
-                  run_dir, resume,
-                  {**record, "grid_task": task}, meta=meta, task_kwargs=task_kwargs)
+ALGORITHM_1 = _algorithm_1()
+ALGORITHM_2 = _algorithm_2()
+"""The grids of Algorithm 2 (fig_3_4, table_3_3, diag_bn) use these names; their ``naf`` is NAF alone in Algorithm 2."""
+METHODS: dict[str, Method] = {**ALGORITHM_1, **{k: v for k, v in ALGORITHM_2.items() if not k.startswith("naf-")
+                                                and k != "naf"}}
+"""The chapter's methods for a single run and the API: Algorithm 1 (``naf``, ``naf_p``, ``ddpg``, the 3.3.1 sweep
+points) and Algorithm 2 by its long names (``naf_mb-true`` is its NAF alone)."""
 
 
-def run_mb_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """The sweep's entry point for Algorithm 2 cells (fig_3_4, table_3_3); overrides ``agent.*``, ``mb.*``, ``loop.*``."""
-    over = dict(cell.overrides_dict)
-    mb = {k[3:]: v for k, v in over.items() if k.startswith("mb.")}
-    _, agent, loop = split_overrides({k: v for k, v in over.items() if not k.startswith("mb.")})
-    run_mb_one(cell.task, cell.seed, cell.method, agent, mb, replace(LoopConfig(), loop), run_dir, resume,
-               {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
-               meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"})
+def run_one(task: str, seed: int, algo: str, agent_overrides: Mapping[str, Any], loop_cfg: LoopConfig,
+            run_dir: str | Path, resume: bool, record: Mapping[str, Any], meta: dict | None = None) -> dict:
+    """One Algorithm-1 run of ``algo`` (``naf``, ``naf_p``, ``ddpg`` or a sweep point) with the agent's field overrides."""
+    m = lookup(ALGORITHM_1, algo, "chapter-3")
+    cfgs = {**m.resolve(task, {next(iter(m.configs(task))): agent_overrides}), "loop": loop_cfg}
+    return m.run(task, seed, cfgs, run_dir, resume, record, meta)
 
 
 def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """The sweep's entry point for chapter-3 cells (``Experiment.run_fn``)."""
-    over = dict(cell.overrides_dict)
-    algo = over.pop("algo", cell.method)
-    preset, agent, loop = split_overrides(over)
-    if preset != "ddpg_paper":
-        raise ConfigError(f"chapter-3 cells take no 'preset' (DDPG always uses {hparams.DDPG_PRESET!r}); got {preset!r}")
-    run_one(cell.task, cell.seed, algo, agent, replace(LoopConfig(), loop), run_dir, resume,
-            {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
-            meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"})
+    """The sweep's entry point for Algorithm-1 cells (table_3_2, fig_3_3, sweep_3_3_1)."""
+    methods.run_cell(ALGORITHM_1, cell, budget, run_dir, resume)
+
+
+def run_mb_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """The sweep's entry point for Algorithm 2 cells (fig_3_4, table_3_3, diag_bn)."""
+    methods.run_cell(ALGORITHM_2, cell, budget, run_dir, resume)
 
 
 # ----------------------------------------------------------------------------- budgets
@@ -213,36 +249,20 @@ _TABLE_3_2_GRIDS = {
 # NAF-P switches on at env step 50,000 (Fig. 3.3), so the local budget runs 70,000 steps (467
 # episodes: 20,000 with the precision noise) of canada2d, NAF and NAF-P only (DDPG has no canada2d run locally).
 _FIG_3_3_GRIDS = {
-    "smoke": _grid("smoke", ("canada2d",), ("naf", "naf_p"), (0,), overrides={"agent.precision_start": 300}),
+    "smoke": _grid("smoke", ("canada2d",), ("naf", "naf_p"), (0,), overrides={"naf.precision_start": 300}),
     "local": Grid(("canada2d",), ("naf", "naf_p"), LOCAL_SEEDS,
                   task_overrides={"canada2d": {**loop_overrides("local", "canada2d"), "loop.total_steps": 70_000}}),
     "paper": _grid("paper", ("canada2d", "reacher", "peg"), ("ddpg", "naf", "naf_p"), (0, 1, 2, 3, 4)),
 }
 
 
-def _point_name(algo: str, bn: bool, lr: float, noise: float) -> str:
-    return f"{algo}-bn{int(bn)}-lr{lr:g}-noise{noise:g}"
-
-
-def _sweep_methods() -> dict[str, dict]:
-    """Method name -> overrides for every point of the 3.3.1 sweep, for NAF and for DDPG."""
-    out = {}
-    for bn, lr, noise in hparams.sweep_points():
-        out[_point_name("naf", bn, lr, noise)] = {"algo": "naf", **{f"agent.{k}": v for k, v in
-                                                                    hparams.naf_overrides(bn, lr, noise).items()}}
-        out[_point_name("ddpg", bn, lr, noise)] = {"algo": "ddpg", **{f"agent.{k}": v for k, v in
-                                                                      hparams.ddpg_overrides(bn, lr, noise).items()}}
-    return out
-
-
-_SWEEP = _sweep_methods()
+_SWEEP = tuple(m for m in ALGORITHM_1 if m.count("-") == 3)  # the 36 sweep points (NAF and DDPG)
 _SWEEP_GRIDS = {
-    "smoke": _grid("smoke", ("cartpole",), tuple(_SWEEP)[:2], (0,),
-                   method_overrides={m: _SWEEP[m] for m in tuple(_SWEEP)[:2]}),
+    "smoke": _grid("smoke", ("cartpole",), _SWEEP[:2], (0,)),
     # one seed per point: a hyperparameter search that picks the sweep point, not a verdict (those come from
     # table_3_2's seeds at the chosen point)
-    "local": _grid("local", ("cartpole",), tuple(_SWEEP), (0,), method_overrides=_SWEEP),
-    "paper": _grid("paper", TASKS, tuple(_SWEEP), (0, 1, 2), method_overrides=_SWEEP),
+    "local": _grid("local", ("cartpole",), _SWEEP, (0,)),
+    "paper": _grid("paper", TASKS, _SWEEP, (0, 1, 2)),
 }
 
 # Fig. 3.4 (Algorithm 2). Local: the single-target reacher (3.3.3), where all three models apply and one
@@ -284,7 +304,7 @@ _FIG_3_4_GRIDS = {
 # Local: fig_3_4's 200 episodes of the single-target reacher (30,000 steps, 150,000 updates; the unfixed runs'
 # q_mean turned positive at 57k-90k updates).
 BN_FIX_METHODS = ("naf", "naf-bnhidden", "naf-bntrain", "naf-bnjoint")
-_DIAG_BN = {"agent.bn_diagnostics": True}
+_DIAG_BN = {"naf.bn_diagnostics": True}
 _DIAG_BN_GRIDS = {
     "smoke": Grid(("reacher_single",), BN_FIX_METHODS, (0,), overrides={**_MB_SMOKE, **_DIAG_BN}),
     "local": Grid(("reacher_single",), BN_FIX_METHODS, LOCAL_SEEDS, overrides=_DIAG_BN,
@@ -318,49 +338,40 @@ TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
 # Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
 # (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 5 seeds; run
 # one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
-_ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every": 1_500,
-                "async.eval_episodes": 5, "async.checkpoint_every": 15_000}
+_ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every_updates": 1_500,
+                "async.eval_episodes": 5, "async.checkpoint_every_updates": 15_000}
 _FIG_3_7_GRIDS = {
     "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
                   overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
-                             "async.eval_every": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
+                             "async.eval_every_updates": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
     "local": Grid(("reacher7dof",), ("w1", "w2", "w4"), LOCAL_SEEDS, overrides=_ASYNC_LOCAL),
     "paper": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2, 3, 4),
-                  overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every": 30_000}),
+                  overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every_updates": 30_000}),
 }
 
-_METRIC = Metric("best_and_episodes_to_within", source="Table 3.2")
-EXPERIMENTS = {
-    "table_3_2": Experiment(
-        name="table_3_2", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_cell",
-        grids=_TABLE_3_2_GRIDS, metric=_METRIC, paper_numbers=TABLE_3_2_NUMBERS,
-        description="Table 3.2: NAF vs DDPG (2x200 ReLU, I = 5) at one sweep point (BN off, lr 1e-3, noise 0.3)"),
-    "fig_3_3": Experiment(
-        name="fig_3_3", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_cell",
-        grids=_FIG_3_3_GRIDS, metric=_METRIC,
-        description="Fig. 3.3: NAF vs NAF-P (precision-term OU innovations from step 50,000) vs DDPG"),
-    "sweep_3_3_1": Experiment(
-        name="sweep_3_3_1", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_cell",
-        grids=_SWEEP_GRIDS, metric=_METRIC,
-        description="3.3.1 sweep: batch norm x Adam lr {1e-4, 1e-3, 1e-2} x noise {0.1, 0.3, 1.0}"),
-    "fig_3_4": Experiment(
-        name="fig_3_4", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
-        grids=_FIG_3_4_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
-        description="Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF vs iLQG mixing vs "
-                    "imagination rollouts (true, TVLG, NN models)"),
-    "diag_bn": Experiment(
-        name="diag_bn", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
-        grids=_DIAG_BN_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.4"),
-        description="Issue 17: plain batch-normed NAF (Algorithm 2, no model) with the candidate batch-norm fixes "
-                    "(hidden-layer BN, V'(s') in train / joint mode), BN diagnostics logged"),
-    "fig_3_7": Experiment(
-        name="fig_3_7", paper="naf_icml16", run_fn="papers.naf_icml16.async_naf:run_cell",
-        grids=_FIG_3_7_GRIDS, metric=Metric("best_and_episodes_to_within", source="Fig. 3.7"),
-        description="Fig. 3.7: asynchronous NAF with 1, 2, 4 collector processes on the 7-DoF reacher "
-                    "(python -m papers.naf_icml16.async_naf plots it)"),
-    "table_3_3": Experiment(
-        name="table_3_3", paper="naf_icml16", run_fn="papers.naf_icml16.experiments:run_mb_cell",
-        grids=_TABLE_3_3_GRIDS, metric=Metric("best_and_episodes_to_within", source="Table 3.3"),
-        paper_numbers=TABLE_3_3_NUMBERS,
-        description="Table 3.3: best-case model-based acceleration with true dynamics (MPC exploration)"),
-}
+def _experiment(name: str, grids: dict[str, Grid], source: str, description: str, run: str = "experiments:run_cell",
+                methods: Mapping[str, Method] = ALGORITHM_1, **kw) -> Experiment:
+    """A chapter-3 experiment: cells of ``methods`` run by ``papers.naf_icml16.<run>``, scored by Table 3.2's measures."""
+    return Experiment(name=name, paper="naf_icml16", run_fn=f"papers.naf_icml16.{run}", methods=methods, grids=grids,
+                      metric=Metric("best_and_episodes_to_within", source=source), description=description, **kw)
+
+
+_ALG2 = {"run": "experiments:run_mb_cell", "methods": ALGORITHM_2}
+EXPERIMENTS = {e.name: e for e in (
+    _experiment("table_3_2", _TABLE_3_2_GRIDS, "Table 3.2", "Table 3.2: NAF vs DDPG (2x200 ReLU, I = 5) at one sweep "
+                "point (BN off, lr 1e-3, noise 0.3)", paper_numbers=TABLE_3_2_NUMBERS),
+    _experiment("fig_3_3", _FIG_3_3_GRIDS, "Table 3.2",
+                "Fig. 3.3: NAF vs NAF-P (precision-term OU innovations from step 50,000) vs DDPG"),
+    _experiment("sweep_3_3_1", _SWEEP_GRIDS, "Table 3.2",
+                "3.3.1 sweep: batch norm x Adam lr {1e-4, 1e-3, 1e-2} x noise {0.1, 0.3, 1.0}"),
+    _experiment("fig_3_4", _FIG_3_4_GRIDS, "Fig. 3.4", "Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF "
+                "vs iLQG mixing vs imagination rollouts (true, TVLG, NN models)", **_ALG2),
+    _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "Issue 17: plain batch-normed NAF (Algorithm 2, no model) with "
+                "the candidate batch-norm fixes (hidden-layer BN, V'(s') in train / joint mode), BN diagnostics logged",
+                **_ALG2),
+    _experiment("fig_3_7", _FIG_3_7_GRIDS, "Fig. 3.7", "Fig. 3.7: asynchronous NAF with 1, 2, 4 collector processes on "
+                "the 7-DoF reacher (python -m papers.naf_icml16.async_naf plots it)", run="async_naf:run_cell",
+                methods=ASYNC_METHODS),
+    _experiment("table_3_3", _TABLE_3_3_GRIDS, "Table 3.3", "Table 3.3: best-case model-based acceleration with true "
+                "dynamics (MPC exploration)", paper_numbers=TABLE_3_3_NUMBERS, **_ALG2),
+)}

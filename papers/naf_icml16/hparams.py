@@ -84,7 +84,7 @@ NAF_METHODS: dict[str, dict] = {
     "naf_p": {"precision_noise": True},  # 3.1.1 / Fig. 3.3: NAF-P
 }
 DDPG_PRESET = "ch3"  # common.ddpg.PRESETS["ch3"]: 3.3 "two layers of 200 ReLU", I = 5 for DDPG too
-METHODS = (*NAF_METHODS, "ddpg")
+# (The chapter's typed methods, these and DDPG, Algorithm 2's and the sweep points, are experiments.METHODS.)
 
 # 3.3.1: "the most sensitive hyperparameters [are] presence or absence of batch normalization, base
 # learning rate for Adam in {1e-4, 1e-3, 1e-2}, and exploration noise scale in {0.1, 0.3, 1.0}".

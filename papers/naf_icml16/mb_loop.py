@@ -53,7 +53,7 @@ from common import ilqg as L
 from common import runs, tasks
 from common.config import ConfigError, hp, replace, validate
 from common.lifecycle import Checkpoint, Lifecycle
-from common.loop import BASE_COLUMNS, LoopConfig, action_map, explore_action, flat_obs, log_row, metric_zeros, scan_batches
+from common.loop import BASE_COLUMNS, LoopConfig, action_map, checkpoint_due, explore_action, flat_obs, log_row, metric_zeros, scan_batches
 from common.noise import KINDS
 from common.replay import replay_add, replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
 from common.tvlg import TVLGConfig
@@ -485,8 +485,7 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
                              "ilqg_episodes": host["ilqg_episodes"], "model_error": host["model_error"]},
                             say=f", R_f {host['fict_size']}")
         if done:
-            if t >= host["next_ckpt"]:
-                host["next_ckpt"] = (t // loop.checkpoint_every + 1) * loop.checkpoint_every
+            if checkpoint_due(host, t, loop.checkpoint_every):
                 save()
             if t < loop.total_steps:
                 obs, _ = env.reset()
@@ -504,8 +503,15 @@ def run_mb(task: str, seed: int, method: str, model: str, agent_overrides: Mappi
     """One Algorithm 2 run of ``task`` (a chapter-3 task; ``task_kwargs`` its options, e.g. the gripper's
     ``object_range`` for 3.3.3's single-target variant) with the thesis label ``method`` (:data:`MB_METHODS`)
     and ``model``; the agent is :func:`mb_agent_config` plus ``agent_overrides``."""
-    cfg = mb_config(method, task, model=model, **mb_overrides)
-    agent_cfg = mb_agent_config(**agent_overrides)
+    return run_mb_cfg(task, seed, method, mb_config(method, task, model=model, **mb_overrides),
+                      mb_agent_config(**agent_overrides), loop_cfg, run_dir, resume, record, meta, task_kwargs)
+
+
+def run_mb_cfg(task: str, seed: int, method: str, cfg: MBNAFConfig, agent_cfg: hparams.NAFConfig, loop_cfg: LoopConfig,
+               run_dir: str | Path, resume: bool, record: Mapping[str, Any], meta: dict | None = None,
+               task_kwargs: Mapping[str, Any] | None = None) -> dict:
+    """:func:`run_mb` with the resolved configs (``method``: the thesis label its record keeps, ``cfg.model`` the model)."""
+    model = cfg.model
     kw = dict(task_kwargs or {})
     probe = tasks.make(task, seed=seed, **kw)
     obs_dim, act_dim = flat_obs(probe.reset(seed=seed)[0]).shape[0], probe.action_space.shape[0]

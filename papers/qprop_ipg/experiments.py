@@ -8,21 +8,25 @@
 - ``fig_4_1b``: IPG-nu=1 with on-policy exploration, with OU noise, DDPG and Q-Prop on Ant (Fig. 4.1b).
 - ``fig_4_2``: IPG-cv-nu=0.2 (beta = pi) vs Q-Prop and TRPO on Humanoid, batch 10,000 (Fig. 4.2).
 
-A cell's method is a :data:`hparams.METHODS` name (or ``ddpg``, the shared DDPG with the chapter's
-A.4.1 sizes, preset ``ch4``); its overrides are flat keys ``ipg.<field>`` (:class:`IPGConfig`),
-``loop.<field>`` (:class:`BatchLoopConfig`; for ``ddpg`` the shared :class:`common.loop.LoopConfig`)
-and ``agent.<field>`` (DDPG only).
+A cell's method is a typed :class:`common.methods.Method` of :data:`METHODS`: an IPG-family point of
+:data:`hparams.METHODS`, or ``ddpg`` (the shared DDPG with the chapter's A.4.1 sizes, preset ``ch4``);
+its overrides are the CLI's flags as flat keys ``ipg.<field>`` (:class:`IPGConfig`), ``loop.<field>``
+(:class:`BatchLoopConfig`; for ``ddpg`` the shared :class:`common.loop.LoopConfig`) and ``ddpg.<field>``.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, replace
-from common.experiments import run_ddpg
+from common import methods
+from common.config import ConfigError
+from common.ddpg import ddpg_config
+from common.experiments import run_ddpg_cfg
 from common.loop import LoopConfig
+from common.methods import Method
 from common.sweep import Cell, Experiment, Grid, Metric
 from papers.qprop_ipg import hparams
 from papers.qprop_ipg.loop import BatchLoopConfig, run_ipg
@@ -31,37 +35,39 @@ TASKS = ("HalfCheetah-v5", "Ant-v5", "Walker2d-v5", "Humanoid-v5")
 DDPG_PRESET = "ch4"  # common.ddpg: A.4.1's 100-50 tanh policy (tanh output) and 100-100 ReLU critic
 
 
-def split(overrides: Mapping[str, Any]) -> dict[str, dict]:
-    """``{"ipg": {...}, "loop": {...}, "agent": {...}}`` from flat cell overrides."""
-    parts: dict[str, dict] = {"ipg": {}, "loop": {}, "agent": {}}
-    for k, v in overrides.items():
-        head, _, field = k.partition(".")
-        if head not in parts or not field:
-            raise ConfigError(f"override {k!r} must be 'ipg.<field>', 'loop.<field>' or 'agent.<field>'")
-        parts[head][field] = tuple(v) if isinstance(v, list) else v
-    return parts
+def _run_ipg(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+             record: Mapping[str, Any], meta: dict | None = None, *, method: str) -> dict:
+    """One run of an IPG-family member (``configs``: ``ipg`` the estimator and learner, ``loop`` the batch loop)."""
+    return run_ipg(task, configs["ipg"], configs["loop"], run_dir, seed, {**record, "method": method}, resume=resume,
+                   name=f"{task}/{method}/seed{seed}", meta=meta)
 
 
-def run_one(task: str, method: str, seed: int, parts: Mapping[str, dict], run_dir: str | Path, resume: bool,
-            record: Mapping[str, Any], meta: dict | None = None) -> dict:
-    """One run of ``method`` on ``task``: an IPG-family member, or the DDPG baseline."""
-    if method == "ddpg":
-        if parts["ipg"]:
-            raise ConfigError(f"ipg.* overrides are the IPG family's; ddpg takes agent.* ({sorted(parts['ipg'])})")
-        return run_ddpg(task, seed, DDPG_PRESET, parts["agent"], replace(LoopConfig(), parts["loop"]), run_dir,
-                        resume, dict(record), meta)
-    if parts["agent"]:
-        raise ConfigError(f"agent.* overrides are DDPG's; method {method!r} takes ipg.* ({sorted(parts['agent'])})")
-    cfg = hparams.ipg_config(task, method, **parts["ipg"])
-    return run_ipg(task, cfg, replace(BatchLoopConfig(), parts["loop"]), run_dir, seed,
-                   {**record, "method": method}, resume=resume, name=f"{task}/{method}/seed{seed}", meta=meta)
+def _run_ddpg(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+              record: Mapping[str, Any], meta: dict | None = None) -> dict:
+    """The DDPG baseline of Fig. 4.1b (the shared off-policy loop; ``configs``: ``ddpg``, ``loop``)."""
+    return run_ddpg_cfg(task, seed, DDPG_PRESET, configs["ddpg"], configs["loop"], run_dir, resume, dict(record), meta)
+
+
+def _ipg_presets(task: str, *, method: str) -> dict:
+    return {"ipg": hparams.ipg_config(task, method), "loop": BatchLoopConfig()}
+
+
+def _ddpg_presets(task: str) -> dict:
+    return {"ddpg": ddpg_config(DDPG_PRESET), "loop": LoopConfig()}
+
+
+METHODS: dict[str, Method] = {
+    **{m: Method(m, functools.partial(_run_ipg, method=m), functools.partial(_ipg_presets, method=m),
+                 "IPG family: " + ", ".join(f"{k} {v}" for k, v in hparams.METHODS[m].items())) for m in hparams.METHODS},
+    "ddpg": Method("ddpg", _run_ddpg, _ddpg_presets, "DDPG (Fig. 4.1b; A.4.1's sizes, preset ch4)"),
+}
+"""The chapter's methods (typed ``common.methods.Method``): every IPG-family point of :data:`hparams.METHODS`
+(groups ``ipg``, ``loop``) and the DDPG baseline (groups ``ddpg``, ``loop``)."""
 
 
 def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     """The sweep's entry point for chapter-4 cells (``Experiment.run_fn``)."""
-    run_one(cell.task, cell.method, cell.seed, split(cell.overrides_dict), run_dir, resume,
-            {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
-            meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"})
+    methods.run_cell(METHODS, cell, budget, run_dir, resume)
 
 
 # ----------------------------------------------------------------------------- budgets
@@ -69,14 +75,28 @@ def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 # 12-run grid: 500 "episodes" (500,000 env steps, 100 policy iterations of 5,000) per run, 5% of
 # Table 4.2's 10,000; test returns every 5 iterations on 3 deterministic episodes. paper: 10,000
 # episodes (Table 4.2, Fig. 4.2).
-SMOKE = {"ipg.batch_size": 1000, "loop.total_steps": 3000, "loop.eval_every": 1, "loop.eval_episodes": 1,
-         "loop.checkpoint_every": 2, "loop.progress_every_s": 0.0}
+SMOKE = {"ipg.batch_size": 1000, "loop.total_steps": 3000, "loop.eval_every_iterations": 1, "loop.eval_episodes": 1,
+         "loop.checkpoint_every_iterations": 2, "loop.progress_every_s": 0.0}
 LOCAL = {"loop.total_steps": 500_000}
 PAPER = {"loop.total_steps": 10_000_000}
 # DDPG (fig_4_1b) runs the shared off-policy loop, whose keys differ; its budgets in env steps.
 def _ddpg_loop(budget: dict) -> dict:
     """The budget's env steps, tests every 25,000 steps (the IPG runs' 5 iterations of 5,000) on 3 episodes."""
     return {"ddpg": {**budget, "loop.eval_every": 25_000, "loop.eval_episodes": 3, "loop.checkpoint_every": 100_000}}
+
+
+_SMOKE_DDPG = {"ddpg": {"loop.total_steps": 1500, "loop.learning_starts": 500, "loop.eval_every": 500,
+                        "loop.eval_episodes": 1, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}}
+BUDGETS = {"smoke": SMOKE, "local": LOCAL, "paper": PAPER}
+
+
+def single_run_overrides(budget: str, method: str) -> dict:
+    """The flat overrides of a single run of ``method`` at ``budget`` (those of the method's grid cells)."""
+    if budget not in BUDGETS:
+        raise ConfigError(f"unknown budget {budget!r}; known: {list(BUDGETS)}")
+    if method == "ddpg":
+        return {**_SMOKE_DDPG["ddpg"]} if budget == "smoke" else _ddpg_loop(BUDGETS[budget])["ddpg"]
+    return dict(BUDGETS[budget])
 
 TABLE_4_2_METHODS = tuple(m for m in hparams.METHODS if m.endswith(("-pi", "-rand"))
                           and m.rsplit("-", 1)[0] in hparams.TABLE_4_2_ROWS)  # the thesis's rows only
@@ -96,10 +116,8 @@ def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[
     def grid(ts, ms, seeds, ov, ddpg_ov):
         mo = ddpg_ov if ddpg and "ddpg" in ms else {}
         return Grid(ts, ms, seeds, overrides=ov, method_overrides=mo)
-    smoke_ddpg = {"ddpg": {"loop.total_steps": 1500, "loop.learning_starts": 500, "loop.eval_every": 500,
-                           "loop.eval_episodes": 1, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}}
     smoke_m = tuple(m for m in local_methods if m != "ddpg")[:2]
-    return {"smoke": grid(local_tasks, smoke_m, (0,), SMOKE, smoke_ddpg),
+    return {"smoke": grid(local_tasks, smoke_m, (0,), SMOKE, _SMOKE_DDPG),
             "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL)),
             "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(PAPER))}
 
@@ -122,26 +140,21 @@ def _metric(source: str) -> Metric:
 
 
 
-_RUN = "papers.qprop_ipg.experiments:run_cell"
-EXPERIMENTS = {
-    "table_4_2": Experiment(
-        name="table_4_2", paper="qprop_ipg", run_fn=_RUN,
-        grids=_grids(TASKS, TABLE_4_2_METHODS, ("HalfCheetah-v5",), LOCAL_TABLE_METHODS),
-        metric=_metric("Table 4.2"), paper_numbers=TABLE_4_2,
-        description="Table 4.2: IPG family (nu, beta, CV) vs Q-Prop and TRPO, max average test return"),
-    "fig_4_1a": Experiment(
-        name="fig_4_1a", paper="qprop_ipg", run_fn=_RUN,
-        grids=_grids(("HalfCheetah-v5",), FIG_4_1A_METHODS, ("HalfCheetah-v5",), FIG_4_1A_METHODS),
-        metric=_metric("Fig. 4.1a (plotted only)"),
-        description="Fig. 4.1a: IPG nu=0 + CV with replay beta states vs Q-Prop on HalfCheetah"),
-    "fig_4_1b": Experiment(
-        name="fig_4_1b", paper="qprop_ipg", run_fn=_RUN,
-        grids=_grids(("Ant-v5",), FIG_4_1B_METHODS, ("Ant-v5",), FIG_4_1B_METHODS, ddpg=True),
-        metric=_metric("Fig. 4.1b (plotted only)"),
-        description="Fig. 4.1b: IPG nu=1 with on-policy vs OU exploration, DDPG and Q-Prop on Ant"),
-    "fig_4_2": Experiment(
-        name="fig_4_2", paper="qprop_ipg", run_fn=_RUN,
-        grids=_grids(("Humanoid-v5",), FIG_4_2_METHODS, ("Humanoid-v5",), FIG_4_2_METHODS),
-        metric=_metric("Fig. 4.2 (plotted only)"),
-        description="Fig. 4.2: IPG-cv-nu=0.2 (beta = pi) vs Q-Prop and TRPO on Humanoid, batch 10,000"),
-}
+def _experiment(name: str, source: str, description: str, *grid_args, **kw) -> Experiment:
+    """A chapter-4 experiment: its cells run :func:`run_cell` on :data:`METHODS`, scored by :func:`_metric`."""
+    return Experiment(name=name, paper="qprop_ipg", run_fn="papers.qprop_ipg.experiments:run_cell", methods=METHODS,
+                      grids=_grids(*grid_args, ddpg=kw.pop("ddpg", False)), metric=_metric(source),
+                      description=description, **kw)
+
+
+_HC, _ANT, _HUMANOID = ("HalfCheetah-v5",), ("Ant-v5",), ("Humanoid-v5",)
+EXPERIMENTS = {e.name: e for e in (
+    _experiment("table_4_2", "Table 4.2", "Table 4.2: IPG family (nu, beta, CV) vs Q-Prop and TRPO, max average test "
+                "return", TASKS, TABLE_4_2_METHODS, _HC, LOCAL_TABLE_METHODS, paper_numbers=TABLE_4_2),
+    _experiment("fig_4_1a", "Fig. 4.1a (plotted only)", "Fig. 4.1a: IPG nu=0 + CV with replay beta states vs Q-Prop on "
+                "HalfCheetah", _HC, FIG_4_1A_METHODS, _HC, FIG_4_1A_METHODS),
+    _experiment("fig_4_1b", "Fig. 4.1b (plotted only)", "Fig. 4.1b: IPG nu=1 with on-policy vs OU exploration, DDPG and "
+                "Q-Prop on Ant", _ANT, FIG_4_1B_METHODS, _ANT, FIG_4_1B_METHODS, ddpg=True),
+    _experiment("fig_4_2", "Fig. 4.2 (plotted only)", "Fig. 4.2: IPG-cv-nu=0.2 (beta = pi) vs Q-Prop and TRPO on "
+                "Humanoid, batch 10,000", _HUMANOID, FIG_4_2_METHODS, _HUMANOID, FIG_4_2_METHODS),
+)}

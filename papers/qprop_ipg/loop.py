@@ -2,15 +2,16 @@
 
     collect >= batch_size steps (whole episodes, numpy policy on the host)  ->  store in R
     ->  fit Q_w (one compiled scan)  ->  baseline + GAE (host, float64)  ->  TRPO step (one compiled call)
-    ->  test episodes every ``eval_every`` iterations  ->  log  ->  checkpoint every ``checkpoint_every``
+    ->  test episodes every ``eval_every_iterations``  ->  log  ->  checkpoint every ``checkpoint_every_iterations``
 
 The run folder is the shared one (common.runs: config.json, meta.json, metrics.csv, checkpoints);
 checkpoints sit between iterations and hold everything needed to continue bitwise: policy, critic
 and its optimizer, the filled replay rows, the baseline weights, the PRNG key, the exploration
 generator's and the env's ``np_random`` states, and the counters.
 
-The x axis of the thesis's curves is "episodes" of 1,000 transitions (A.4.1): the ``episodes``
-column is env steps / 1,000 (the number of actual episodes is ``paths``).
+The x axis of every loop is ``env_steps``; the thesis's curves count "episodes" of 1,000 transitions (A.4.1),
+i.e. env steps / 1,000. The ``episodes`` column counts whole episodes collected (as in the off-policy loops),
+``iterations`` the policy iterations.
 """
 
 from __future__ import annotations
@@ -32,8 +33,7 @@ from common.replay import Replay, replay_from_host, replay_init, replay_to_host,
 from papers.qprop_ipg import ipg, trpo
 from papers.qprop_ipg.hparams import IPGConfig
 
-EPISODE_UNIT = 1000  # A.4.1: one "episode" on the x axis = 1,000 transitions
-COLUMNS = ("env_steps", "episodes", "iterations", "paths", "wall_time", "train_return", "eval_return",
+COLUMNS = ("env_steps", "episodes", "iterations", "wall_time", "train_return", "eval_return",
            "eval_return_std")
 METRICS = ("critic_loss", "surr_before", "surr_after", "kl", "backtracks", "accepted", "signal_std", "abar_std",
            "eta_mean", "policy_std", "entropy", "lr_grad_norm", "critic_grad_norm", "grad_cos", "sample_s", "critic_s",
@@ -45,9 +45,9 @@ class BatchLoopConfig:
     """Budget and logging of a chapter-4 run."""
 
     total_steps: int = hp(10_000_000, lo=1)  # Table 4.2: "the first 10000 episodes" of 1,000 transitions
-    eval_every: int = hp(5, lo=1)  # policy iterations between test evaluations (ours: the thesis gives no protocol)
+    eval_every_iterations: int = hp(5, lo=1)  # policy iterations between test evaluations (ours: the thesis gives no protocol)
     eval_episodes: int = hp(3, lo=1)  # deterministic test episodes (mean action) per evaluation (ours)
-    checkpoint_every: int = hp(10, lo=1)  # policy iterations between checkpoints
+    checkpoint_every_iterations: int = hp(10, lo=1)  # policy iterations between checkpoints
     progress_every_s: float = hp(30.0, lo=0.0)  # seconds between progress lines (0: none)
 
     def __post_init__(self):
@@ -216,19 +216,18 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
         for k in METRICS:
             host["pending"][k].append(m[k])
         last = host["env_steps"] >= loop.total_steps
-        if host["iterations"] % loop.eval_every == 0 or last:
+        if host["iterations"] % loop.eval_every_iterations == 0 or last:
             params = np_params(state.policy)[0]
             rets, _ = evaluate(eval_env, lambda p, o: np_mean(p, o), params, loop.eval_episodes,
                                seed + 7919 * host["iterations"], to_env, flat_obs)
-            life.append({"env_steps": host["env_steps"], "episodes": host["env_steps"] / EPISODE_UNIT,
-                         "iterations": host["iterations"], "paths": host["paths"],
+            life.append({"env_steps": host["env_steps"], "episodes": host["paths"], "iterations": host["iterations"],
                          "wall_time": round(life.elapsed(), 3),
                          "train_return": float(np.mean(host["pending_returns"])),
                          "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
                          **{k: (float(np.nanmean(v)) if np.any(np.isfinite(v)) else None)
                             for k, v in host["pending"].items()}})
             host["pending_returns"], host["pending"] = [], {k: [] for k in METRICS}
-        if host["iterations"] % loop.checkpoint_every == 0 or last:
+        if host["iterations"] % loop.checkpoint_every_iterations == 0 or last:
             save()
         row = life.rows[-1] if life.rows else {}
         life.progress(host["env_steps"], force=last,

@@ -15,8 +15,10 @@ budget (500 "episodes" of 1,000 steps = 100 policy iterations of 5,000), with pr
 Methods (hparams.METHODS): ``<row>-pi`` / ``<row>-rand`` for the rows trpo, qprop, ipg_nu0.2,
 ipg_cv_nu0.2 and ipg_nu1 of Table 4.2 (``-rand``: beta states uniform from the replay, M = the
 batch size), Fig. 4.1a's ipg_beta_rand05000 / rand30000 / last30000 and Fig. 4.1b's ipg_nu1-ou;
-qprop_standard-pi / -rand: Q-Prop with eta = 1 (not a thesis row; qprop_standard-pi is in table_4_2's local grid; README.md).
-``--ipg.*`` and ``--loop.*`` override single fields; ``--resume`` continues a killed run.
+qprop_standard-pi / -rand: Q-Prop with eta = 1 (not a thesis row; qprop_standard-pi is in table_4_2's local grid; README.md);
+``ddpg``: Fig. 4.1b's DDPG baseline. The method may come first, as a subcommand (``train.py ipg_nu1-pi --seed 1``).
+The method's groups (``--ipg.*`` and ``--loop.*``; DDPG's ``--ddpg.*`` and ``--loop.*``) override single fields, and
+``--help`` after the method shows only those; ``--resume`` continues a killed run.
 """
 
 from __future__ import annotations
@@ -24,19 +26,15 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 
-import tyro
-
-from common import runs, tasks
-from common.config import ConfigError, check_seed, given_flags, replace, to_dict
-from common.train import RunArgs, guarded, plot_curve, pre_parse, run_experiment
-from papers.qprop_ipg import hparams
-from papers.qprop_ipg.experiments import EXPERIMENTS, LOCAL, PAPER, SMOKE, TASKS, run_one, split
+from common import methods, tasks
+from common.config import ConfigError, check_replay_capacity, given_flags
+from common.train import ChapterCLI, RunArgs, method_args, plot_curve, pre_parse, print_summary, run_single
+from papers.qprop_ipg.experiments import EXPERIMENTS, METHODS, TASKS, single_run_overrides
 from papers.qprop_ipg.hparams import IPGConfig
 from papers.qprop_ipg.loop import BatchLoopConfig
 
 PROG = "python papers/qprop_ipg/train.py"
-SINGLE_RUN_EXPERIMENT = "single"
-BUDGETS = {"smoke": SMOKE, "local": LOCAL, "paper": PAPER}
+GROUPS = ("ipg", "ddpg", "loop")  # every config group of the chapter's methods
 # IPGConfig fields only the off-policy critic Q_w reads (ipg.fit_critic, loop.run_ipg); a method without one
 # (IPGConfig.uses_critic False: TRPO) would drop them.
 CRITIC_FIELDS = ("critic_hidden", "critic_lr", "critic_batch", "critic_tau", "replay_capacity", "critic_updates_ratio",
@@ -45,28 +43,24 @@ CRITIC_FIELDS = ("critic_hidden", "critic_lr", "critic_batch", "critic_tau", "re
 
 @dataclass(frozen=True)
 class Args(RunArgs):
+    """Chapter 4 (IPG, Q-Prop, TRPO): one run of a method of experiments.METHODS; the config groups are its own."""
+
     task: str = "HalfCheetah-v5"
     """A chapter-4 task: HalfCheetah-v5, Ant-v5, Walker2d-v5, Humanoid-v5 (Table 4.2; others of common.tasks work too)."""
     method: str = "qprop-pi"
-    """An IPG-family member of hparams.METHODS (e.g. trpo-pi, qprop-pi, ipg_nu0.2-rand, ipg_cv_nu0.2-pi, ipg_nu1-pi)."""
+    """An IPG-family member of hparams.METHODS (e.g. trpo-pi, qprop-pi, ipg_nu0.2-rand, ipg_cv_nu0.2-pi, ipg_nu1-pi),
+    or ddpg (Fig. 4.1b's baseline)."""
     budget: str = "local"
     """smoke, local or paper: total env steps and the evaluation schedule."""
-    ipg: IPGConfig = IPGConfig()
-    loop: BatchLoopConfig = BatchLoopConfig()
 
 
-def _defaults(argv: list[str]) -> Args:
-    """Defaults that depend on --task, --method and --budget (pre-parsed)."""
+def _defaults(argv: list[str]):
+    """The method's flags (--method, --task and --budget pre-parsed): its configs on the task with the budget's."""
     known = pre_parse(argv, Args)
-    if known.method not in hparams.METHODS:
-        raise ConfigError(f"unknown chapter-4 method {known.method!r}; known: {sorted(hparams.METHODS)}")
+    m = methods.lookup(METHODS, known.method, "chapter-4")
     tasks.spec(known.task)  # an unknown task lists the known ones
-    if known.budget not in BUDGETS:
-        raise ConfigError(f"unknown budget {known.budget!r}; known: {list(BUDGETS)}")
-    parts = split(BUDGETS[known.budget])
-    return Args(task=known.task, method=known.method, budget=known.budget,
-                ipg=hparams.ipg_config(known.task, known.method, **parts["ipg"]),
-                loop=replace(BatchLoopConfig(), parts["loop"]))
+    configs = m.resolve(known.task, methods.group_overrides(single_run_overrides(known.budget, known.method)))
+    return m, method_args(Args, configs, method=known.method, task=known.task, budget=known.budget)
 
 
 def check_critic_flags(argv: list[str], method: str, cfg: IPGConfig) -> None:
@@ -92,30 +86,23 @@ def total_steps_note(loop: BatchLoopConfig, cfg: IPGConfig) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    return guarded(lambda: _main(argv))
+    return ChapterCLI(PROG, __doc__, _defaults, GROUPS, EXPERIMENTS, "papers/qprop_ipg/experiments.py").main(argv, _run)
 
 
-def _main(argv: list[str]) -> int:
-    args = tyro.cli(Args, default=_defaults(argv), args=argv, prog=PROG, description=__doc__)
-    if args.experiment:
-        return run_experiment(args.experiment, argv, EXPERIMENTS, "papers/qprop_ipg/experiments.py", args.budget, args.workers,
-                              args.runs_root)
-    check_critic_flags(argv, args.method, args.ipg)
-    check_seed(args.seed)
+def _run(m, args, groups: tuple[str, ...], argv: list[str]) -> int:
+    """The chapter's checks, then one run of method ``m`` with the parsed ``args``, its curve and summary line."""
+    if "ipg" in groups:
+        check_critic_flags(argv, args.method, args.ipg)
+        if note := total_steps_note(args.loop, args.ipg):
+            print(f"note: {note}", file=sys.stderr)
+    else:
+        check_replay_capacity(args.loop.replay_capacity, args.ddpg.batch_size, "--ddpg.batch-size")
     if args.task not in TASKS:
-        print(f"note: {args.task} is not a Table 4.2 task ({', '.join(TASKS)}); IPGConfig defaults apply "
+        print(f"note: {args.task} is not a Table 4.2 task ({', '.join(TASKS)}); the configs' defaults apply "
               "where A.4.1 gives no per-domain value", file=sys.stderr)
-    if note := total_steps_note(args.loop, args.ipg):
-        print(f"note: {note}", file=sys.stderr)
-    run_dir = runs.run_dir(args.runs_root, "qprop_ipg", SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
-    row = run_one(args.task, args.method, args.seed, {"ipg": to_dict(args.ipg), "loop": to_dict(args.loop),
-                                                      "agent": {}}, run_dir, args.resume,
-                  {"paper": "qprop_ipg", "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
-                  meta={"command": f"{PROG} " + " ".join(argv)})
+    row, run_dir = run_single(m, args, groups, "qprop_ipg", PROG, argv)
     plot_curve(run_dir / "metrics.csv", run_dir / "curve.png", f"{args.method} on {args.task}, seed {args.seed}")
-    print(f"eval return {row.get('eval_return')} (train return {row.get('train_return')}) after "
-          f"{row.get('env_steps')} env steps; metrics: {run_dir / 'metrics.csv'}, curve: {run_dir / 'curve.png'}")
+    print_summary(row, run_dir, f" ({row.get('iterations')} policy iterations)" if "ipg" in groups else "")
     return 0
 
 

@@ -6,26 +6,29 @@
 - ``fig_5_3b``: tau_max in {0, 5, 15, 25, H - 1} on the pusher (Fig. 5.3b).
 - ``fig_b_1``: updates per env step I in {1, 5, 10, 25} on ant_pos (Fig. B.1).
 
-A cell's overrides are flat keys: ``algo`` (``tdm``, ``ddpg`` or ``model_based``; default: the
-method name), ``tdm.<field>`` (:class:`hparams.TDMConfig`), ``agent.<field>`` (the DDPG base
-learner, :class:`common.ddpg.DDPGConfig`), ``mb.<field>`` (the model-based baseline) and
-``loop.<field>`` (:class:`common.loop.LoopConfig`).
+A cell's method is a typed :class:`common.methods.Method` of :data:`METHODS` (:data:`ALGOS` and the TDM
+variants of the ablations); its overrides are the CLI's flags as flat keys ``tdm.<field>``
+(:class:`hparams.TDMConfig`), ``ddpg.<field>`` (the DDPG base learner, :class:`common.ddpg.DDPGConfig`),
+``mb.<field>`` (the model-based baseline), ``her.<field>`` and ``loop.<field>`` (:class:`common.loop.LoopConfig`).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from common import tasks
-from common.config import ConfigError, replace
-from common.experiments import run_ddpg
+from common import methods, tasks
+from common.config import ConfigError
+from common.ddpg import ddpg_config
+from common.experiments import run_ddpg_cfg
 from common.loop import LoopConfig, run
+from common.methods import Method, fields_of
 from common.sweep import Cell, Experiment, Grid, Metric
 from papers.tdm_iclr18 import goals, hparams
-from papers.tdm_iclr18.her import run_her
-from papers.tdm_iclr18.mb import run_mb
+from papers.tdm_iclr18.her import her_configs, run_her
+from papers.tdm_iclr18.mb import mb_config, run_mb
 from papers.tdm_iclr18.tdm import TDM
 
 TASKS = ("reacher7dof", "pusher2d", "cheetah_vel", "ant_pos", "ant_posvel")
@@ -35,58 +38,103 @@ TDM_METRICS = ("critic_loss", "actor_loss", "q_mean")
 
 def make_tdm(task: str, tdm: Mapping[str, Any] | None = None, ddpg: Mapping[str, Any] | None = None) -> TDM:
     """The TDM agent of ``task`` at its preset (hparams.TASK_PRESETS) with field overrides."""
-    tcfg, dcfg = hparams.tdm_configs(task, dict(tdm or {}), dict(ddpg or {}))
+    return _tdm_agent(task, *hparams.tdm_configs(task, dict(tdm or {}), dict(ddpg or {})))
+
+
+def _tdm_agent(task: str, tcfg: hparams.TDMConfig, dcfg) -> TDM:
     lay = goals.layout(task)
     return TDM(dcfg, lay.in_dim, lay.act_dim, tdm=tcfg, lay=lay,
                plan=goals.planner(task, tcfg.extraction, tcfg.goal_candidates))
 
 
-def run_tdm(task: str, seed: int, tdm: Mapping[str, Any], ddpg: Mapping[str, Any], loop_cfg: LoopConfig,
-            run_dir: str | Path, resume: bool, record: Mapping[str, Any], meta: dict | None = None) -> dict:
-    """One TDM run of ``task`` into ``run_dir`` (resumable); returns the last metrics row."""
-    agent = make_tdm(task, tdm, ddpg)
+def _run_tdm(task: str, seed: int, configs: Mapping[str, Any], run_dir: str | Path, resume: bool,
+             record: Mapping[str, Any], meta: dict | None = None) -> dict:
+    """One TDM run of ``task`` (``configs``: ``tdm``, ``ddpg`` its base learner, ``loop``); the last metrics row."""
+    agent = _tdm_agent(task, configs["tdm"], configs["ddpg"])
     rec = {**record, "task": task, "method": "tdm", "tdm": agent.tdm, "agent": agent.cfg}
-    return run(agent, lambda s: goals.make_env(task, s), loop_cfg, run_dir, seed, rec, TDM_METRICS,
+    return run(agent, lambda s: goals.make_env(task, s), configs["loop"], run_dir, seed, rec, TDM_METRICS,
                resume=resume, obs_fn=goals.flat_obs_t, name=f"{task}/tdm/seed{seed}", meta=meta)
 
 
+def _run_ddpg(task, seed, configs, run_dir, resume, record, meta=None) -> dict:
+    """B.1.3's DDPG baseline: dense task reward, the goal concatenated to the observation."""
+    return run_ddpg_cfg(task, seed, hparams.DDPG_PRESET, configs["ddpg"], configs["loop"], run_dir, resume, record, meta)
+
+
+def _run_model_based(task, seed, configs, run_dir, resume, record, meta=None) -> dict:
+    return run_mb(task, seed, fields_of(configs["mb"]), configs["loop"], run_dir, resume, record, meta)
+
+
+def _run_her(task, seed, configs, run_dir, resume, record, meta=None, *, method: str) -> dict:
+    return run_her(task, seed, method, fields_of(configs["her"]), fields_of(configs["ddpg"]), configs["loop"], run_dir,
+                   resume, record, meta)
+
+
+def _presets(task: str, *, algo: str) -> dict:
+    """The configs of ``algo`` on ``task``: TDM's per-task point (hparams.TASK_PRESETS), DDPG preset ch5, B.1.3-B.1.4."""
+    if algo == "tdm":
+        tdm, ddpg = hparams.tdm_configs(task)
+        return {"tdm": tdm, "ddpg": ddpg, "loop": LoopConfig()}
+    if algo in ("her", "ddpg_sparse"):
+        her, ddpg = her_configs(algo)
+        return {"her": her, "ddpg": ddpg, "loop": LoopConfig()}
+    if algo == "model_based":
+        return {"mb": mb_config(), "loop": LoopConfig()}
+    return {"ddpg": ddpg_config(hparams.DDPG_PRESET), "loop": LoopConfig()}
+
+
+def _methods() -> dict[str, Method]:
+    runs_ = {"tdm": _run_tdm, "ddpg": _run_ddpg, "model_based": _run_model_based,
+             "her": functools.partial(_run_her, method="her"), "ddpg_sparse": functools.partial(_run_her, method="ddpg_sparse")}
+    docs = {"tdm": "TDM (Algorithm 4 on DDPG)", "ddpg": "DDPG, dense task reward (B.1.3)",
+            "model_based": "model-based baseline (Nagabandi et al. 2017, B.1.4)",
+            "her": "HER, sparse reward (B.1.3)", "ddpg_sparse": "DDPG, sparse reward (B.1.3)"}
+    out = {a: Method(a, runs_[a], functools.partial(_presets, algo=a), docs[a], tasks=TASKS) for a in ALGOS}
+    tdm = out["tdm"]
+    variants = {"tdm_scalar": ("scalar supervision (Fig. 5.3a)", {"tdm": {"vectorized": False}}),
+                **{f"tdm_tau{k}": (f"tau_max {k} (Fig. 5.3b)", {"tdm": {"max_tau": k}}) for k in _TAU_SWEEP},
+                **{f"tdm_I{k}": (f"I = {k} updates per env step (Fig. B.1)", {"ddpg": {"updates_per_step": k}})
+                   for k in (1, 5, 10, 25)}}
+    out.update({n: tdm.variant(n, f"TDM, {doc}", **c) for n, (doc, c) in variants.items()})
+    return out
+
+
+_TAU_SWEEP = (0, 5, 15, 25, tasks.spec("pusher2d").horizon - 1)  # Fig. 5.3b: tau_max in {0, 5, 15, 25, H - 1}
+METHODS: dict[str, Method] = _methods()
+"""The chapter's methods (typed ``common.methods.Method``): :data:`ALGOS` and the TDM variants of Figs. 5.3 and B.1."""
+
+
 def split(overrides: Mapping[str, Any]) -> tuple[str | None, dict[str, dict]]:
-    """``(algo, {"tdm": {...}, "agent": {...}, "mb": {...}, "loop": {...}})`` from flat overrides."""
-    algo, parts = None, {"tdm": {}, "agent": {}, "mb": {}, "her": {}, "loop": {}}
-    for k, v in overrides.items():
+    """``(algo, {"tdm": {...}, "agent": {...}, "mb": {...}, "her": {...}, "loop": {...}})`` from flat overrides
+    (``agent``: the DDPG learner, the CLI's ``--ddpg.*``; tests and :func:`run_one` take this form)."""
+    flat = dict(overrides)
+    algo = flat.pop("algo", None)
+    parts = {"tdm": {}, "agent": {}, "mb": {}, "her": {}, "loop": {}}
+    for k in flat:
         head, _, field = k.partition(".")
-        if k == "algo":
-            algo = v
-        elif head in parts and field:
-            parts[head][field] = tuple(v) if isinstance(v, list) else v
-        else:
+        if head not in parts or not field:
             raise ConfigError(f"override {k!r} must be 'algo', 'tdm.<field>', 'agent.<field>', 'mb.<field>', "
                               "'her.<field>' or 'loop.<field>'")
+    for g, fields in methods.group_overrides(flat).items():
+        parts[g].update({k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
     return algo, parts
 
 
 def run_one(task: str, seed: int, algo: str, parts: Mapping[str, dict], loop_cfg: LoopConfig, run_dir, resume: bool,
             record: Mapping[str, Any], meta: dict | None = None) -> dict:
-    """One run of ``algo`` (one of :data:`ALGOS`) on ``task``."""
+    """One run of method ``algo`` (:data:`METHODS`) on ``task`` with :func:`split`'s field overrides (those of groups the
+    method reads; ``loop_cfg`` is its loop)."""
     if task not in TASKS:
         raise ConfigError(f"unknown chapter-5 task {task!r}; known: {list(TASKS)}")
-    if algo == "tdm":
-        return run_tdm(task, seed, parts["tdm"], parts["agent"], loop_cfg, run_dir, resume, record, meta)
-    if algo == "ddpg":  # B.1.3: dense task reward, the goal concatenated to the observation
-        return run_ddpg(task, seed, hparams.DDPG_PRESET, parts["agent"], loop_cfg, run_dir, resume, record, meta)
-    if algo == "model_based":
-        return run_mb(task, seed, parts["mb"], loop_cfg, run_dir, resume, record, meta)
-    if algo in ("her", "ddpg_sparse"):
-        return run_her(task, seed, algo, parts["her"], parts["agent"], loop_cfg, run_dir, resume, record, meta)
-    raise ConfigError(f"unknown chapter-5 method {algo!r}; known: {list(ALGOS)}")
+    m = methods.lookup(METHODS, algo, "chapter-5")
+    groups = m.configs(task)
+    over = {g: f for g, f in ((("ddpg" if k == "agent" else k), f) for k, f in parts.items()) if g in groups and g != "loop"}
+    return m.run(task, seed, {**m.resolve(task, over), "loop": loop_cfg}, run_dir, resume, record, meta)
 
 
 def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     """The sweep's entry point for chapter-5 cells (``Experiment.run_fn``)."""
-    algo, parts = split(cell.overrides_dict)
-    run_one(cell.task, cell.seed, algo or cell.method, parts, replace(LoopConfig(), parts["loop"]), run_dir, resume,
-            {"paper": cell.paper, "experiment": cell.experiment, "budget": budget},
-            meta={"command": f"python -m common.sweep {cell.experiment} --budget {budget}"})
+    methods.run_cell(METHODS, cell, budget, run_dir, resume)
 
 
 # ----------------------------------------------------------------------------- budgets
@@ -101,9 +149,8 @@ LOCAL_LOOP = {"loop.total_steps": 10_000, "loop.learning_starts": 1_000, "loop.e
 PAPER_LOOP = {"loop.total_steps": 500_000, "loop.learning_starts": 10_000, "loop.eval_every": 5_000,
               "loop.eval_episodes": 10, "loop.checkpoint_every": 50_000}
 LOCAL_TDM = {"tdm.goal_candidates": 1_000}
-SMOKE_TDM = {"agent.updates_per_step": 2, "tdm.goal_candidates": 64}
+SMOKE_TDM = {"ddpg.updates_per_step": 2, "tdm.goal_candidates": 64}
 SMOKE_MB = {"mb.norm_rollouts": 2, "mb.n_sequences": 32}
-_ALGO = {m: {"algo": m} for m in ALGOS}
 LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at least 5 seeds
 PAPER_SEEDS = (0, 1, 2)  # Fig. 5.2: "mean across 3 random seeds"
 
@@ -111,58 +158,55 @@ PAPER_SEEDS = (0, 1, 2)  # Fig. 5.2: "mean across 3 random seeds"
 def _fig_5_2() -> dict[str, Grid]:
     return {
         "smoke": Grid(("reacher7dof",), ALGOS, (0,), overrides=SMOKE_LOOP,
-                      method_overrides={"tdm": {"algo": "tdm", **SMOKE_TDM}, "ddpg": _ALGO["ddpg"],
-                                        "model_based": {"algo": "model_based", **SMOKE_MB}}),
+                      method_overrides={"tdm": SMOKE_TDM, "model_based": SMOKE_MB}),
         "local": Grid(("reacher7dof", "pusher2d"), ALGOS, LOCAL_SEEDS, overrides=LOCAL_LOOP,
-                      method_overrides={"tdm": {"algo": "tdm", **LOCAL_TDM}}),
+                      method_overrides={"tdm": LOCAL_TDM}),
         "paper": Grid(TASKS, ALGOS, PAPER_SEEDS, overrides=PAPER_LOOP),
     }
 
 
 def single_run_overrides(budget: str, algo: str) -> dict:
     """The flat overrides of a ``fig_5_2`` cell of ``algo`` at ``budget``, which ``train.py``'s single runs take, so
-    that a single run is the grid's cell; fig_5_2 has no per-task overrides, so they hold for every task."""
+    that a single run is the grid's cell; fig_5_2 has no per-task overrides, so they hold for every task. A TDM
+    variant (``tdm_scalar``, ...) takes TDM's, less the fields the variant sets."""
     grid = EXPERIMENTS["fig_5_2"].grids[budget]
     assert not grid.task_overrides, "fig_5_2's cells differ per task; single_run_overrides needs the task"
-    return {**dict(grid.overrides), **dict(dict(grid.method_overrides).get(algo, ()))}
+    over = {**dict(grid.overrides), **dict(dict(grid.method_overrides).get(algo if algo in ALGOS else "tdm", ()))}
+    own = {f"{g}.{k}" for g, fields in methods.lookup(METHODS, algo, "chapter-5").changes.items() for k in fields}
+    return {k: v for k, v in over.items() if k not in own}
 
 
-def _variants(task: str, variants: Mapping[str, dict], budget_tdm: dict, loop: dict, seeds) -> Grid:
-    return Grid((task,), tuple(variants), tuple(seeds), overrides={"algo": "tdm", **loop, **budget_tdm},
-                method_overrides=variants)
+def _variants(task: str, variants: tuple[str, ...], budget_tdm: dict, loop: dict, seeds) -> Grid:
+    """A grid of TDM variants (:data:`METHODS`) on ``task`` with the budget's loop and TDM settings."""
+    return Grid((task,), tuple(variants), tuple(seeds), overrides={**loop, **budget_tdm})
 
 
-_VEC = {"tdm": {}, "tdm_scalar": {"tdm.vectorized": False}}
-_H_PUSHER = tasks.spec("pusher2d").horizon
-_TAUS = {f"tdm_tau{k}": {"tdm.max_tau": k} for k in (0, 5, 15, 25, _H_PUSHER - 1)}
-_IS = {f"tdm_I{k}": {"agent.updates_per_step": k} for k in (1, 5, 10, 25)}
-_NO_I = {k: v for k, v in LOCAL_TDM.items() if k != "agent.updates_per_step"}
+_VEC = ("tdm", "tdm_scalar")
+_TAUS = tuple(f"tdm_tau{k}" for k in _TAU_SWEEP)
+_IS = ("tdm_I1", "tdm_I5", "tdm_I10", "tdm_I25")
+_NO_I = {k: v for k, v in LOCAL_TDM.items() if k != "ddpg.updates_per_step"}  # (a grid's overrides win over a variant's)
 
-_METRIC = Metric("final_distance", column="eval_final_distance", source="Fig. 5.2 (plotted only)")
-EXPERIMENTS = {
-    "fig_5_2": Experiment(
-        name="fig_5_2", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell", grids=_fig_5_2(),
-        metric=_METRIC,
-        description="Fig. 5.2: TDM vs DDPG (dense) vs model-based, final distance to the goal"),
-    "fig_5_3a": Experiment(
-        name="fig_5_3a", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
-        grids={"smoke": _variants("reacher7dof", _VEC, SMOKE_TDM, SMOKE_LOOP, (0,)),
-               "local": _variants("reacher7dof", _VEC, LOCAL_TDM, LOCAL_LOOP, LOCAL_SEEDS),
-               "paper": _variants("reacher7dof", _VEC, {}, PAPER_LOOP, PAPER_SEEDS)},
-        metric=Metric("final_distance", column="eval_final_distance", source="Fig. 5.3a (plotted only)"),
-        description="Fig. 5.3a: vectorized vs scalar TDM supervision on the 7-DoF reacher"),
-    "fig_5_3b": Experiment(
-        name="fig_5_3b", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
-        grids={"smoke": _variants("pusher2d", dict(list(_TAUS.items())[:2]), SMOKE_TDM, SMOKE_LOOP, (0,)),
-               "local": _variants("pusher2d", _TAUS, LOCAL_TDM, LOCAL_LOOP, LOCAL_SEEDS),
-               "paper": _variants("pusher2d", _TAUS, {}, PAPER_LOOP, PAPER_SEEDS)},
-        metric=Metric("final_distance", column="eval_final_distance", source="Fig. 5.3b (plotted only)"),
-        description="Fig. 5.3b: TDM tau_max sweep on the pusher"),
-    "fig_b_1": Experiment(
-        name="fig_b_1", paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell",
-        grids={"smoke": _variants("ant_pos", dict(list(_IS.items())[:2]), {}, SMOKE_LOOP, (0,)),
-               "local": _variants("ant_pos", _IS, _NO_I, LOCAL_LOOP, LOCAL_SEEDS),
-               "paper": _variants("ant_pos", _IS, {}, PAPER_LOOP, PAPER_SEEDS)},
-        metric=Metric("final_distance", column="eval_final_distance", source="Fig. B.1 (plotted only)"),
-        description="Fig. B.1: TDM updates per env step I on ant_pos"),
-}
+def _experiment(name: str, source: str, description: str, grids: dict[str, Grid]) -> Experiment:
+    """A chapter-5 experiment: its cells run :func:`run_cell` on :data:`METHODS`, scored by the final distance."""
+    return Experiment(name=name, paper="tdm_iclr18", run_fn="papers.tdm_iclr18.experiments:run_cell", methods=METHODS,
+                      grids=grids, metric=Metric("final_distance", column="eval_final_distance", source=source),
+                      description=description)
+
+
+def _variant_grids(task: str, variants: tuple[str, ...], local_tdm: dict, smoke_tdm: dict) -> dict[str, Grid]:
+    """smoke (the first two variants), local and paper grids of TDM variants on ``task``."""
+    return {"smoke": _variants(task, variants[:2], smoke_tdm, SMOKE_LOOP, (0,)),
+            "local": _variants(task, variants, local_tdm, LOCAL_LOOP, LOCAL_SEEDS),
+            "paper": _variants(task, variants, {}, PAPER_LOOP, PAPER_SEEDS)}
+
+
+EXPERIMENTS = {e.name: e for e in (
+    _experiment("fig_5_2", "Fig. 5.2 (plotted only)",
+                "Fig. 5.2: TDM vs DDPG (dense) vs model-based, final distance to the goal", _fig_5_2()),
+    _experiment("fig_5_3a", "Fig. 5.3a (plotted only)", "Fig. 5.3a: vectorized vs scalar TDM supervision on the 7-DoF "
+                "reacher", _variant_grids("reacher7dof", _VEC, LOCAL_TDM, SMOKE_TDM)),
+    _experiment("fig_5_3b", "Fig. 5.3b (plotted only)", "Fig. 5.3b: TDM tau_max sweep on the pusher",
+                _variant_grids("pusher2d", _TAUS, LOCAL_TDM, SMOKE_TDM)),
+    _experiment("fig_b_1", "Fig. B.1 (plotted only)", "Fig. B.1: TDM updates per env step I on ant_pos",
+                _variant_grids("ant_pos", _IS, _NO_I, {})),
+)}
