@@ -103,7 +103,7 @@ def _cli(*args):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--method", "her2"], "unknown method 'her2'; known: ['tdm', 'ddpg', 'model_based', 'her', 'ddpg_sparse']"),
+    (["--method", "her2"], "unknown chapter-5 method 'her2'; known: ['ddpg', 'ddpg_sparse', 'her', 'model_based', 'tdm', "),
     (["--task", "reacher"], "unknown chapter-5 task 'reacher'"),
     (["--budget", "huge"], "unknown budget 'huge'; known: ['smoke', 'local', 'paper']"),
     (["--tdm.max-tau", "100"], "max_tau = 100 must be in [0, H - 1 = 99]"),
