@@ -825,6 +825,38 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
                          "and pass the address it prints, or leave out --address for a local instance") from e
 
 
+def init_ray(address: str | None, num_cpus: int, log: Callable[[str], None] = print) -> bool:
+    """Connect to the Ray cluster at ``address`` (or ``RAY_ADDRESS``), or start a local instance with ``num_cpus`` CPUs,
+    unless Ray is initialized already; returns whether this call started it (then the caller shuts it down).
+    Errors are one :class:`SweepError` line naming where it tried."""
+    try:
+        import ray
+    except ImportError as e:
+        raise SweepError(f"Ray is needed (pip install ray==2.60.0); import failed: {e}") from e
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if ray.is_initialized():
+        return False
+    address = address or os.environ.get("RAY_ADDRESS") or None  # (Ray's own variable for a cluster to join)
+    if address:
+        _check_reachable(address)
+    # A local instance gets a second try: Ray waits a fixed 30 s for its raylet, which a loaded
+    # machine can miss ("The current node timed out during startup"); a cluster address does not.
+    for attempt in range(1 if address else 2):
+        try:
+            if address:
+                ray.init(address=address)
+            else:
+                ray.init(num_cpus=num_cpus, include_dashboard=False)
+            return True
+        except Exception as e:  # connection errors come in many types
+            ray.shutdown()
+            if address or attempt == 1:
+                where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+                raise SweepError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
+            log(f"local Ray instance did not start ({type(e).__name__}: {e}); trying once more")
+    return True
+
+
 def _ray_entry(job: CellJob) -> CellOutcome:
     return run_cell(job)
 
@@ -837,28 +869,9 @@ def _run_ray(jobs: Sequence[CellJob], max_in_flight: int, address: str | None,
     shared filesystem): tasks import ``run_fn`` and write run folders by absolute path.
     A task whose worker dies is retried once by Ray, then recorded ``failed``.
     """
-    try:
-        import ray
-    except ImportError as e:
-        raise SweepError(f"the ray backend needs Ray (pip install ray==2.60.0); import failed: {e}") from e
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    started_here = not ray.is_initialized()
-    if started_here:
-        # A local instance gets a second try: Ray waits a fixed 30 s for its raylet, which a loaded
-        # machine can miss ("The current node timed out during startup"); a cluster address does not.
-        for attempt in range(1 if address else 2):
-            try:
-                if address:
-                    ray.init(address=address)
-                else:
-                    ray.init(num_cpus=max(1, min(max_in_flight, os.cpu_count() or 1)), include_dashboard=False)
-                break
-            except Exception as e:  # connection errors come in many types
-                ray.shutdown()
-                if address or attempt == 1:
-                    where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
-                    raise SweepError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
-                progress.log(f"local Ray instance did not start ({type(e).__name__}: {e}); trying once more")
+    started_here = init_ray(address, max(1, min(max_in_flight, os.cpu_count() or 1)), progress.log)
+    import ray
+
     try:
         remote = ray.remote(num_cpus=1, max_retries=1)(_ray_entry)
         outcomes: list[CellOutcome] = []

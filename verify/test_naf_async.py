@@ -83,3 +83,26 @@ def test_bad_settings_are_named():
         AsyncConfig(task="no_such_task")
     with pytest.raises(ConfigError, match="workers"):
         AsyncConfig(workers=0)
+
+
+def test_ray_backend_two_actor_collectors_feed_the_learner_and_shut_down(tmp_path):
+    """Issue 17 item 4: the collectors as Ray actors on a local instance (the code a cluster runs with
+    ``address``), parameters through the object store; both actors' transitions reach the learner's replay,
+    it trains, and the instance it started is shut down at the end."""
+    import ray
+
+    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=600, eval_every_updates=300, backend="ray", **FAST)
+    row = run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0)
+    assert not ray.is_initialized()  # the local instance it started is gone
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    m = _metrics(tmp_path)
+    assert runs.read_status(tmp_path)["state"] == "done" and meta["dead_collectors"] == []
+    assert len(meta["steps_by_worker"]) == 2 and all(n > 0 for n in meta["steps_by_worker"]), meta
+    assert sum(meta["steps_by_worker"]) == int(float(row["env_steps"])) >= cfg.learning_starts  # each transition once
+    assert list(m["updates"]) == [0, 300, 600] and np.isfinite(m["loss"][-1]) and m["param_version"][-1] > 1
+    assert m["workers_alive"][-1] == 2
+
+
+def test_ray_address_needs_the_ray_backend():
+    with pytest.raises(ConfigError, match="needs backend = 'ray'"):
+        AsyncConfig(address="10.0.0.1:6379")

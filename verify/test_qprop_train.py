@@ -125,7 +125,8 @@ def test_grids_match_the_thesis():
     assert len(t.paper_numbers) == 36
     assert t.metric.budget == 10_000_000  # "the first 10000 episodes" of 1,000 steps
     local = t.cells("local")
-    assert {c.method for c in local} == set(experiments.LOCAL_TABLE_METHODS) and len(local) == 45  # 9 x 5 seeds
+    assert {c.method for c in local} == set(experiments.LOCAL_TABLE_METHODS) and len(local) == 45 + 15  # 9 x 5 seeds
+    assert {c.method for c in local if c.task == "Ant-v5"} == {"trpo-pi", "qprop-pi", "ipg_nu0.2-pi"}  # + 3 x 5 on Ant
     assert all(c.overrides_dict["loop.total_steps"] == 500_000 for c in local)
     b = experiments.EXPERIMENTS["fig_4_1b"]
     assert "ddpg" in {c.method for c in b.cells("paper")}

@@ -83,9 +83,16 @@ class AsyncConfig:
     eval_episodes: int = hp(10, lo=1)
     checkpoint_every_updates: int = hp(10_000, lo=1)  # updates
     progress_every_s: float = hp(30.0, lo=0.0)
+    # ours (issue 17): where the collectors run. "process": spawned processes on this machine, parameters through
+    # shared memory; "ray": Ray actors (local instance, or the cluster at `address`), parameters through the
+    # object store; the trainer, its rates and its updates are the same code in both.
+    backend: str = hp("process", choices=("process", "ray"))
+    address: str = ""  # backend "ray": a cluster's address (ray start --head prints it); "" starts a local instance
 
     def __post_init__(self):
         validate(self)
+        if self.address and self.backend != "ray":
+            raise ConfigError(f"AsyncConfig.address = {self.address!r} is a Ray cluster's; it needs backend = 'ray'")
         known = tasks.names()
         if self.task not in known:
             raise ConfigError(f"AsyncConfig.task {self.task!r} is not a registered task; known: {known}")
@@ -116,47 +123,235 @@ def _policy_tree(state):
 # ----------------------------------------------------------------------------------------------
 
 
-def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str, n_params: int, lock, version,
-                   out_queue, stop) -> None:
-    """One worker: act with the latest published policy plus its own noise, send transitions, keep its rate."""
-    out_queue.cancel_join_thread()  # exit without waiting for the trainer to read everything
+def collect(k: int, agent_cfg: dict, cfg: dict, seed: int, latest: Callable[[int], tuple[int, Any] | None],
+            emit: Callable[[dict], None], stopped: Callable[[], bool]) -> None:
+    """One worker's loop, the same on both backends: act with the latest published policy plus its own noise
+    (``latest(seen_version)`` gives ``(version, flat parameters)`` when a newer one is out, else None), send
+    transitions (``emit``, chunks of ``send_every`` steps) and keep its rate, until ``stopped()``."""
     c = AsyncConfig(**cfg)
     agent = NAF(hparams.NAFConfig(**agent_cfg), *_dims(c.task))
     state = agent.init(jax.random.PRNGKey(seed))
     _, unravel = ravel_pytree(_policy_tree(state))
     act = jax.jit(agent.act, static_argnames=("explore",))
+    env = tasks.make(c.task, seed=seed)
+    to_env = action_map(env.action_space)
+    period = 1.0 / (c.control_hz * c.time_scale)
+    seen, rows, next_t = -1, [], time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    state = agent.episode_start(state)
+    while not stopped():
+        if (new := latest(seen)) is not None:
+            seen, flat = new
+            params, stats = unravel(jnp.asarray(flat))
+            state = state._replace(params=params, stats=stats)
+        o = obs_fn(obs)
+        state, a = act(state, o, explore=True)
+        a = np.asarray(a)
+        obs, r, term, trunc, _ = env.step(to_env(a))
+        rows.append((o, a, np.float32(r), obs_fn(obs), np.float32(term), np.float32(trunc)))
+        if term or trunc:
+            obs, _ = env.reset()
+            state = agent.episode_start(state)
+        if len(rows) >= c.send_every or term or trunc:
+            fields = [np.stack(x) for x in zip(*rows, strict=True)]
+            emit({"worker": k, "version": seen, "episodes": int(term or trunc),
+                  **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))})
+            rows = []
+        next_t += period
+        time.sleep(max(0.0, next_t - time.perf_counter()))
+
+
+def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str, n_params: int, lock, version,
+                   out_queue, stop) -> None:
+    """A collector process (backend "process"): :func:`collect`, parameters from shared memory, transitions
+    into the trainer's queue."""
+    out_queue.cancel_join_thread()  # exit without waiting for the trainer to read everything
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
         published = np.ndarray((n_params,), np.float32, buffer=shm.buf)
-        env = tasks.make(c.task, seed=seed)
-        to_env = action_map(env.action_space)
-        period = 1.0 / (c.control_hz * c.time_scale)
-        seen, rows, next_t = -1, [], time.perf_counter()
-        obs, _ = env.reset(seed=seed)
-        state = agent.episode_start(state)
-        while not stop.is_set():
-            if version.value != seen:
-                with lock:
-                    seen, flat = version.value, published.copy()
-                params, stats = unravel(jnp.asarray(flat))
-                state = state._replace(params=params, stats=stats)
-            o = obs_fn(obs)
-            state, a = act(state, o, explore=True)
-            a = np.asarray(a)
-            obs, r, term, trunc, _ = env.step(to_env(a))
-            rows.append((o, a, np.float32(r), obs_fn(obs), np.float32(term), np.float32(trunc)))
-            if term or trunc:
-                obs, _ = env.reset()
-                state = agent.episode_start(state)
-            if len(rows) >= c.send_every or term or trunc:
-                fields = [np.stack(x) for x in zip(*rows, strict=True)]
-                out_queue.put({"worker": k, "version": seen, "episodes": int(term or trunc),
-                               **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))})
-                rows = []
-            next_t += period
-            time.sleep(max(0.0, next_t - time.perf_counter()))
+
+        def latest(seen: int):
+            if version.value == seen:
+                return None
+            with lock:
+                return version.value, published.copy()
+
+        collect(k, agent_cfg, cfg, seed, latest, out_queue.put, stop.is_set)
     finally:
         shm.close()
+
+
+class RayCollector:
+    """A collector as a Ray actor (backend "ray"): :func:`collect` in a thread of the actor; the trainer pulls
+    the transitions gathered since its last call (:meth:`take`) and pushes parameters (:meth:`set_params`, an
+    object-store reference resolved by Ray)."""
+
+    def __init__(self, k: int, agent_cfg: dict, cfg: dict, seed: int):
+        import threading
+
+        self._lock, self._stop = threading.Lock(), threading.Event()
+        self._out: list[dict] = []
+        self._params: tuple[int, Any] | None = None
+        self._error: str | None = None
+
+        def run():
+            try:
+                collect(k, agent_cfg, cfg, seed, self._latest, self._emit, self._stop.is_set)
+            except BaseException as e:  # noqa: BLE001 - reported to the trainer by take()
+                self._error = f"{type(e).__name__}: {e}"
+
+        self._thread = threading.Thread(target=run, name=f"collector-{k}", daemon=True)
+        self._thread.start()
+
+    def _latest(self, seen: int):
+        with self._lock:
+            p = self._params
+        return p if p is not None and p[0] != seen else None
+
+    def _emit(self, msg: dict) -> None:
+        with self._lock:
+            self._out.append(msg)
+
+    def set_params(self, version: int, flat: np.ndarray) -> None:
+        with self._lock:
+            self._params = (version, flat)
+
+    def take(self) -> list[dict]:
+        """The messages since the last call; raises if the collector's loop died (the trainer counts it dead)."""
+        if self._error is not None:
+            raise RuntimeError(f"collector loop died: {self._error}")
+        with self._lock:
+            out, self._out = self._out, []
+        return out
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+
+class _ProcessCollectors:
+    """``workers`` spawned collector processes on this machine; parameters through shared memory, transitions
+    through one queue."""
+
+    def __init__(self, agent_cfg: dict, cfg: AsyncConfig, seeds: list[int], n_params: int):
+        ctx = mp.get_context("spawn")
+        self._shm = shared_memory.SharedMemory(create=True, size=4 * n_params)
+        self._published = np.ndarray((n_params,), np.float32, buffer=self._shm.buf)
+        self._lock, self._version, self._stop, self._q = ctx.Lock(), ctx.Value("q", 0), ctx.Event(), ctx.Queue()
+        self.handles: list = []
+        with _light_xla():
+            for k, wseed in enumerate(seeds):
+                p = ctx.Process(target=collector_main, name=f"collector-{k}", daemon=True,
+                                args=(k, agent_cfg, asdict(cfg), wseed, self._shm.name, n_params, self._lock,
+                                      self._version, self._q, self._stop))
+                p.start()
+                self.handles.append(p)
+
+    @property
+    def version(self) -> int:
+        return int(self._version.value)
+
+    def publish(self, flat: np.ndarray) -> None:
+        with self._lock:
+            self._published[:] = flat
+            self._version.value += 1
+
+    def messages(self) -> list[dict]:
+        out = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue_mod.Empty:
+                return out
+
+    def exitcodes(self) -> list:
+        return [p.exitcode for p in self.handles]
+
+    def close(self) -> None:
+        self._stop.set()
+        for p in self.handles:
+            p.join(timeout=10)
+            if p.exitcode is None:
+                p.terminate()
+                p.join(timeout=5)
+        self._q.close()
+        self._shm.close()
+        self._shm.unlink()
+
+
+class _RayCollectors:
+    """``workers`` :class:`RayCollector` actors on a local Ray instance or the cluster at ``cfg.address`` (one CPU
+    each; the same code on one machine and on many); parameters through the object store. A Ray instance this
+    started is shut down by :meth:`close`."""
+
+    def __init__(self, agent_cfg: dict, cfg: AsyncConfig, seeds: list[int], n_params: int):
+        import ray
+
+        from common.sweep import init_ray
+
+        self._ray = ray
+        self._started = init_ray(cfg.address or None, num_cpus=len(seeds) + 1)
+        actor = ray.remote(num_cpus=1, max_restarts=0)(RayCollector)
+        env = {"env_vars": {"XLA_FLAGS": _LIGHT_XLA, "RAY_USAGE_STATS_ENABLED": "0"}}
+        self.handles = [actor.options(runtime_env=env, name=None).remote(k, agent_cfg, asdict(cfg), wseed)
+                        for k, wseed in enumerate(seeds)]
+        self._codes: list = [None] * len(seeds)
+        self._pending = {h.take.remote(): k for k, h in enumerate(self.handles)}
+        self._version = 0
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def publish(self, flat: np.ndarray) -> None:
+        self._version += 1
+        ref = self._ray.put(np.asarray(flat))
+        for k, h in enumerate(self.handles):
+            if self._codes[k] is None:
+                h.set_params.remote(self._version, ref)
+
+    def messages(self) -> list[dict]:
+        ready, _ = self._ray.wait(list(self._pending), num_returns=len(self._pending), timeout=0)
+        out = []
+        for ref in ready:
+            k = self._pending.pop(ref)
+            try:
+                out += self._ray.get(ref)
+            except Exception as e:  # noqa: BLE001 - RayActorError, the loop's RuntimeError, ...
+                self._codes[k] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                continue
+            self._pending[self.handles[k].take.remote()] = k
+        return out
+
+    def exitcodes(self) -> list:
+        return list(self._codes)
+
+    def close(self) -> None:
+        try:
+            self._ray.get([h.stop.remote() for k, h in enumerate(self.handles) if self._codes[k] is None], timeout=20)
+        except Exception:  # noqa: BLE001 - a collector already gone
+            pass
+        for h in self.handles:
+            self._ray.kill(h)
+        if self._started:
+            self._ray.shutdown()
+
+
+_LIGHT_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"  # collectors: one thread each
+
+
+class _light_xla:
+    """XLA_FLAGS for the spawned collector processes (light: one thread each), the caller's put back after."""
+
+    def __enter__(self):
+        self._old = os.environ.get("XLA_FLAGS")
+        os.environ["XLA_FLAGS"] = _LIGHT_XLA
+
+    def __exit__(self, *exc):
+        if self._old is None:
+            os.environ.pop("XLA_FLAGS", None)
+        else:
+            os.environ["XLA_FLAGS"] = self._old
 
 
 # ----------------------------------------------------------------------------------------------
@@ -164,14 +359,10 @@ def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str,
 # ----------------------------------------------------------------------------------------------
 
 
-def _drain(q, replay, add: Callable, pad: int, host: dict):
-    """Move every chunk waiting in the queue into the replay (padded to ``pad`` rows, the padding masked
-    out); count its env steps, episodes and the sending collector's steps in ``host``."""
-    while True:
-        try:
-            msg = q.get_nowait()
-        except queue_mod.Empty:
-            return replay
+def _drain(collectors, replay, add: Callable, pad: int, host: dict):
+    """Move every chunk the collectors sent since the last call into the replay (padded to ``pad`` rows, the
+    padding masked out); count its env steps, episodes and the sending collector's steps in ``host``."""
+    for msg in collectors.messages():
         n = len(msg["reward"])
         items = {f: np.zeros((pad, *np.shape(msg[f])[1:]), np.float32) for f in replay.data}
         for f in replay.data:
@@ -180,16 +371,18 @@ def _drain(q, replay, add: Callable, pad: int, host: dict):
         host["env_steps"] += n
         host["episodes"] += msg["episodes"]
         host["steps_by_worker"][msg["worker"]] += n
+    return replay
 
 
-def _report_dead(procs: list, host: dict, life: Lifecycle) -> None:
+def _report_dead(collectors, host: dict, life: Lifecycle) -> None:
     """Record each collector that exited since the last call (``host["dead"]``) in the progress output
     and the run's status; training goes on."""
-    for k, p in enumerate(procs):
-        if p.exitcode is not None and k not in host["dead"]:
+    codes = collectors.exitcodes()
+    for k, code in enumerate(codes):
+        if code is not None and k not in host["dead"]:
             host["dead"].append(k)
-            alive = sum(pp.exitcode is None for pp in procs)
-            msg = (f"collector {k} died (exit code {p.exitcode}) at update {host['updates']}; "
+            alive = sum(c is None for c in codes)
+            msg = (f"collector {k} died (exit code {code}) at update {host['updates']}; "
                    f"training goes on with {alive} collector(s)")
             life.say(msg)
             life.set_status("running", msg)
@@ -201,8 +394,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
               meta: dict | None = None, on_update=None) -> dict:
     """Train NAF with ``cfg.workers`` asynchronous collectors into ``run_dir``; returns the last metrics row.
 
-    ``on_update(updates, processes)`` is called after every compiled update call (tests use it to kill a
-    collector mid-run)."""
+    ``on_update(updates, handles)`` is called after every compiled update call with the collectors' processes
+    (backend "process") or actor handles (backend "ray"); tests use it to kill a collector mid-run."""
     life = Lifecycle.open(run_dir, {**(record or {}), "agent": agent_cfg, "async": asdict(cfg), "seed": seed}, COLUMNS,
                           resume=resume, total=cfg.total_updates, meta=meta, name=name, step_column="updates",
                           progress_every_s=cfg.progress_every_s)
@@ -234,35 +427,16 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     to_env = action_map(eval_env.action_space)
     pad = cfg.send_every
 
-    ctx = mp.get_context("spawn")
-    shm = shared_memory.SharedMemory(create=True, size=4 * n_params)
-    published = np.ndarray((n_params,), np.float32, buffer=shm.buf)
-    lock, version, stop, q = ctx.Lock(), ctx.Value("q", 0), ctx.Event(), ctx.Queue()
-    procs: list = []
-
-    def publish():
-        with lock:
-            published[:] = np.asarray(ravel_pytree(_policy_tree(carry.agent))[0])
-            version.value += 1
-
-    publish()
     # Compile the trainer's calls before the collectors start (a cold trainer would let them run ahead).
     jax.block_until_ready(update(jax.tree_util.tree_map(jnp.copy, carry), replay, n=cfg.chunk))
     greedy(carry.agent, jnp.zeros((obs_dim,), jnp.float32))
-    old_flags = os.environ.get("XLA_FLAGS")
-    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"  # light collectors
-    try:
-        for k in range(cfg.workers):
-            wseed = seed * 1000 + 17 * k + 1 + 7919 * host["restarts"]
-            p = ctx.Process(target=collector_main, name=f"collector-{k}", daemon=True,
-                            args=(k, asdict(agent_cfg), asdict(cfg), wseed, shm.name, n_params, lock, version, q, stop))
-            p.start()
-            procs.append(p)
-    finally:
-        if old_flags is None:
-            os.environ.pop("XLA_FLAGS", None)
-        else:
-            os.environ["XLA_FLAGS"] = old_flags
+    seeds = [seed * 1000 + 17 * k + 1 + 7919 * host["restarts"] for k in range(cfg.workers)]
+    collectors = (_RayCollectors if cfg.backend == "ray" else _ProcessCollectors)(asdict(agent_cfg), cfg, seeds, n_params)
+
+    def publish():
+        collectors.publish(np.asarray(ravel_pytree(_policy_tree(carry.agent))[0]))
+
+    publish()
 
     life.start_clock(host["wall_time"], host["updates"])
     t_train0, u_train0 = None, host["updates"]
@@ -286,9 +460,9 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                      "eval_return": float(np.mean(rets)), "eval_return_std": float(np.std(rets)),
                      "eval_final_distance": float(np.mean(dists)) if dists is not None else None,
                      **metric_means(msum, mcount, METRIC_NAMES),
-                     "workers_alive": sum(p.exitcode is None for p in procs),
+                     "workers_alive": sum(c is None for c in collectors.exitcodes()),
                      "updates_per_s": round(du / dt, 2), "steps_per_s": round(ds / dt, 2),
-                     "param_version": int(version.value)})
+                     "param_version": collectors.version})
         carry = carry._replace(msum=metric_zeros(METRIC_NAMES), mcount=metric_zeros(METRIC_NAMES))
         last_row, last_row_t = (host["updates"], host["env_steps"]), now
         host["eval_index"] += 1
@@ -298,12 +472,14 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
 
     try:
         while host["updates"] < cfg.total_updates:
-            replay = _drain(q, replay, add, pad, host)
-            _report_dead(procs, host, life)
+            replay = _drain(collectors, replay, add, pad, host)
+            _report_dead(collectors, host, life)
             if host["env_steps"] < cfg.learning_starts:
-                if all(p.exitcode is not None for p in procs) and q.empty():
+                if all(c is not None for c in collectors.exitcodes()):
+                    replay = _drain(collectors, replay, add, pad, host)  # what they sent before they died
+                if all(c is not None for c in collectors.exitcodes()) and host["env_steps"] < cfg.learning_starts:
                     msg = (f"every collector died before learning_starts = {cfg.learning_starts} transitions arrived "
-                           f"({host['env_steps']}); exit codes {[p.exitcode for p in procs]}")
+                           f"({host['env_steps']}); exit codes {collectors.exitcodes()}")
                     life.set_status("failed", msg)
                     raise RuntimeError(msg)
                 time.sleep(0.005)
@@ -322,7 +498,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 life.diverged(f"non-finite NAF losses at update {host['updates']}; the last good checkpoint in "
                               f"{life.ckpt_dir} is kept")
             if on_update is not None:
-                on_update(host["updates"], procs)
+                on_update(host["updates"], collectors.handles)
             if host["updates"] % cfg.publish_every < n:
                 publish()
             if host["updates"] >= next_eval or host["updates"] == cfg.total_updates:
@@ -333,15 +509,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 _save(life, carry, replay, host)
             life.progress(host["updates"], extra=f"; {host['env_steps']} env steps")
     finally:
-        stop.set()
-        for p in procs:
-            p.join(timeout=10)
-            if p.exitcode is None:
-                p.terminate()
-                p.join(timeout=5)
-        q.close()
-        shm.close()
-        shm.unlink()
+        collectors.close()
     if not life.saved_at(host["updates"]):
         _save(life, carry, replay, host)
     return life.finish(f"collectors that died: {host['dead']}" if host["dead"] else "", dead_collectors=host["dead"],
@@ -374,7 +542,10 @@ METHODS: dict[str, Method] = {
     f"w{n}": Method(f"w{n}", functools.partial(_run, method=f"w{n}"), functools.partial(_presets, workers=n),
                     f"asynchronous NAF with {n} collector process{'es' if n > 1 else ''} (Fig. 3.7)")
     for n in (1, 2, 4)}
-"""fig_3_7's methods: 1, 2 and 4 collectors (typed ``common.methods.Method``; their groups ``naf``, ``async``)."""
+METHODS.update({f"{k}-ray": m.variant(f"{k}-ray", m.doc + ", as Ray actors", **{"async": {"backend": "ray"}})
+                for k, m in list(METHODS.items())})
+"""fig_3_7's methods: 1, 2 and 4 collector processes, and the same as Ray actors (``w2-ray``: a local Ray instance,
+or the cluster that ``RAY_ADDRESS`` names); typed ``common.methods.Method``s, groups ``naf`` and ``async``."""
 
 
 def workers_of(method: str, task: str = "reacher7dof") -> int:

@@ -104,6 +104,9 @@ TABLE_4_2_METHODS = tuple(m for m in hparams.METHODS if m.endswith(("-pi", "-ran
 # where its nu = 0.2 beats Q-Prop there), plus Q-Prop with standard eta (unbiased) beside the conservative preset
 LOCAL_TABLE_METHODS = ("trpo-pi", "qprop-pi", "qprop_standard-pi", "ipg_nu0.2-pi", "ipg_nu0.2-rand",
                        "ipg_cv_nu0.2-pi", "ipg_cv_nu0.2-rand", "ipg_nu1-pi", "ipg_nu1-rand")
+# issue 18: Ant (Table 4.2's second column) for the thesis's best rows there, TRPO, Q-Prop and IPG-nu=0.2 (beta = pi);
+# Q-Prop's Ant cells are the same runs as fig_4_1b's (same config and budget)
+LOCAL_ANT_METHODS = ("trpo-pi", "qprop-pi", "ipg_nu0.2-pi")
 FIG_4_1A_METHODS = ("qprop-pi", "ipg_beta_rand05000", "ipg_beta_rand30000", "ipg_beta_last30000")
 FIG_4_1B_METHODS = ("ipg_nu1-pi", "ipg_nu1-ou", "ddpg", "qprop-pi")
 FIG_4_2_METHODS = ("ipg_cv_nu0.2-pi", "qprop-pi", "trpo-pi")
@@ -112,13 +115,16 @@ LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at
 
 
 def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[str, ...],
-           local_methods: tuple[str, ...], ddpg: bool = False) -> dict[str, Grid]:
-    def grid(ts, ms, seeds, ov, ddpg_ov):
+           local_methods: tuple[str, ...], ddpg: bool = False,
+           local_only: Mapping[str, tuple[str, ...]] | None = None) -> dict[str, Grid]:
+    """smoke / local / paper grids; ``local_only``: task -> the only local methods run on it (the rest excluded)."""
+    def grid(ts, ms, seeds, ov, ddpg_ov, exclude=()):
         mo = ddpg_ov if ddpg and "ddpg" in ms else {}
-        return Grid(ts, ms, seeds, overrides=ov, method_overrides=mo)
+        return Grid(ts, ms, seeds, overrides=ov, method_overrides=mo, exclude=exclude)
     smoke_m = tuple(m for m in local_methods if m != "ddpg")[:2]
-    return {"smoke": grid(local_tasks, smoke_m, (0,), SMOKE, _SMOKE_DDPG),
-            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL)),
+    skip = tuple((t, m) for t, keep in (local_only or {}).items() for m in local_methods if m not in keep)
+    return {"smoke": grid(local_tasks[:1], smoke_m, (0,), SMOKE, _SMOKE_DDPG),
+            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL), skip),
             "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(PAPER))}
 
 
@@ -143,14 +149,15 @@ def _metric(source: str) -> Metric:
 def _experiment(name: str, source: str, description: str, *grid_args, **kw) -> Experiment:
     """A chapter-4 experiment: its cells run :func:`run_cell` on :data:`METHODS`, scored by :func:`_metric`."""
     return Experiment(name=name, paper="qprop_ipg", run_fn="papers.qprop_ipg.experiments:run_cell", methods=METHODS,
-                      grids=_grids(*grid_args, ddpg=kw.pop("ddpg", False)), metric=_metric(source),
-                      description=description, **kw)
+                      grids=_grids(*grid_args, ddpg=kw.pop("ddpg", False), local_only=kw.pop("local_only", None)),
+                      metric=_metric(source), description=description, **kw)
 
 
 _HC, _ANT, _HUMANOID = ("HalfCheetah-v5",), ("Ant-v5",), ("Humanoid-v5",)
 EXPERIMENTS = {e.name: e for e in (
     _experiment("table_4_2", "Table 4.2", "Table 4.2: IPG family (nu, beta, CV) vs Q-Prop and TRPO, max average test "
-                "return", TASKS, TABLE_4_2_METHODS, _HC, LOCAL_TABLE_METHODS, paper_numbers=TABLE_4_2),
+                "return", TASKS, TABLE_4_2_METHODS, (*_HC, *_ANT), LOCAL_TABLE_METHODS, paper_numbers=TABLE_4_2,
+                local_only={"Ant-v5": LOCAL_ANT_METHODS}),
     _experiment("fig_4_1a", "Fig. 4.1a (plotted only)", "Fig. 4.1a: IPG nu=0 + CV with replay beta states vs Q-Prop on "
                 "HalfCheetah", _HC, FIG_4_1A_METHODS, _HC, FIG_4_1A_METHODS),
     _experiment("fig_4_1b", "Fig. 4.1b (plotted only)", "Fig. 4.1b: IPG nu=1 with on-policy vs OU exploration, DDPG and "
