@@ -29,7 +29,7 @@ _LOOP = {"loop.total_steps": 300, "loop.learning_starts": 100, "loop.eval_every"
 CASES = {
     "common_ddpg": Case("ddpg", "Reacher-v5", {**_LOOP, "loop.eval_episodes": 2}, "ddpg_invpendulum"),  # common's loader
     "ch3_naf": Case("naf", "cartpole", _LOOP),  # common.loop
-    "ch3_algorithm2": Case("naf", "reacher_single", _LOOP),  # papers/naf_icml16/mb_loop.py
+    "ch3_algorithm2": Case("naf", "reacher_single", _LOOP, "fig_3_4"),  # papers/naf_icml16/mb_loop.py (diag_bn too)
     "ch3_async": Case("w1", "reacher7dof", {"async.total_updates": 200, "async.learning_starts": 100,
                                             "async.eval_every_updates": 100, "async.checkpoint_every_updates": 100}),
     "ch4_trpo": Case("trpo-pi", "HalfCheetah-v5", {"loop.total_steps": 2000, "loop.checkpoint_every_iterations": 1}),  # qprop_ipg/loop.py
@@ -95,7 +95,9 @@ def test_find_cell():
     exp, cell = api.find_cell("ddpg", "cartpole", "smoke")  # a cell of table_3_2's smoke grid
     assert (exp.name, cell.task, cell.method) == ("table_3_2", "cartpole", "ddpg")
     exp, cell = api.find_cell("tdm", "ant_pos", "smoke")  # fig_5_2's smoke settings hold for every task
-    assert exp.paper == "tdm_iclr18" and cell.task == "ant_pos" and dict(cell.overrides)["algo"] == "tdm"
+    assert exp.paper == "tdm_iclr18" and cell.task == "ant_pos" and dict(cell.overrides)["tdm.goal_candidates"] == 64
+    with pytest.raises(sweep.SweepError, match=r"experiments \['fig_3_4', 'diag_bn'\] with different settings"):
+        api.find_cell("naf", "reacher_single", "smoke")  # diag_bn's cells also log the batch-norm diagnostics
     with pytest.raises(sweep.SweepError, match="different settings"):  # common's cleanrl DDPG vs chapter 5's
         api.find_cell("ddpg", "Hopper-v5", "smoke")
     assert api.find_cell("ddpg", "Hopper-v5", "smoke", experiment="ddpg_invpendulum")[0].name == "ddpg_invpendulum"
