@@ -319,15 +319,17 @@ def test_diagnose_by_method_counts_diverged_seeds_and_skips_unfinished_runs(tmp_
         lines = [f"{1000 * (i + 1)},{10 * (i + 1)},{qi},{ei},{0.1 * qi}" for i, (qi, ei) in enumerate(zip(q, e))]
         (d / "metrics.csv").write_text("env_steps,episodes,q_mean,eval_return,bn_target_gap\n" + "\n".join(lines) + "\n")
         runs.write_status(d, state, "")
+        runs.atomic_write_text(d / "config.json", runs.json_text({"agent": {"updates_per_step": 5},
+                                                                  "loop": {"learning_starts": 1000}}))
         return d
 
-    dirs = [run("naf", 0, [-0.5, 0.5, 40.0, 900.0], [-1, -0.5, -2, -3]),  # diverged at 3,000 steps = 15,000 updates
+    dirs = [run("naf", 0, [-0.5, 0.5, 40.0, 900.0], [-1, -0.5, -2, -3]),  # diverged at 3,000 steps: 2,000 x I = 5
             run("naf", 1, [-0.5, -0.4, 2.0, 3.0], [-1, -0.6, -0.7, -0.9]),  # at 3,000 steps too
             run("fix", 0, [-0.5, -0.4, -0.3, -0.3], [-1, -0.5, -0.4, -0.45]),
             run("fix", 1, [-0.5, 0.2, -0.3, -0.2], [-1, -0.6, -0.5, -0.5]),  # 0.2 > 0 is not a divergence (<= 1)
             run("fix", 2, [99.0, 99.0, 99.0, 99.0], [0, 0, 0, 0], state="running")]  # left out: not finished
     rows = {r["method"]: r for r in diagnose.by_method(dirs)}
-    assert (rows["naf"]["seeds"], rows["naf"]["diverged"], rows["naf"]["diverged_at_updates_median"]) == (2, 2, 15_000)
+    assert (rows["naf"]["seeds"], rows["naf"]["diverged"], rows["naf"]["diverged_at_updates_median"]) == (2, 2, 10_000)
     assert (rows["fix"]["seeds"], rows["fix"]["diverged"]) == (2, 0) and rows["fix"]["q_max_median"] == pytest.approx(-0.05)
     assert rows["fix"]["best_mean"] == -0.45 and rows["fix"]["final_mean"] == -0.475  # last of 4 evaluations
     assert rows["naf"]["target_gap_late_median"] == pytest.approx((47 + 0.25) / 2)  # mean |gap| of the 2nd half

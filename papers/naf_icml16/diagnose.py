@@ -51,10 +51,13 @@ DIVERGED_Q = 1.0
 wrong, and one above 1 is no early noise (the fixed runs' q_mean stays below 0.01)."""
 
 
-def run_stats(run_dir: str | Path, updates_per_step: int = 5) -> dict:
+def run_stats(run_dir: str | Path) -> dict:
     """One run's divergence and learning measures: ``q_max``, ``diverged`` (q_mean > :data:`DIVERGED_Q`),
-    ``diverged_at_updates`` (I x the env steps of the first such row), ``best`` and ``final`` test return (final:
-    mean of the last 10% of the evaluations), and the mean |bn_target_gap| over the second half of the run."""
+    ``diverged_at_updates`` (the real updates by the first such row: I x its env steps past ``learning_starts``,
+    both from config.json), ``best`` and ``final`` test return (final: mean of the last 10% of the evaluations),
+    and the mean |bn_target_gap| over the second half of the run."""
+    config = runs.read_run_json(Path(run_dir) / "config.json")
+    updates_per_step, learning_starts = config["agent"]["updates_per_step"], config["loop"]["learning_starts"]
     m = runs.read_metrics(Path(run_dir) / "metrics.csv")
     q, e, steps = m["q_mean"], m["eval_return"], m["env_steps"]
     ok = np.isfinite(e)
@@ -63,7 +66,8 @@ def run_stats(run_dir: str | Path, updates_per_step: int = 5) -> dict:
     gap = m.get("bn_target_gap", np.full_like(q, np.nan))
     half = gap[len(gap) // 2:]
     return {"run": str(run_dir), "q_max": float(np.nanmax(q)), "diverged": bool(len(over)),
-            "diverged_at_updates": float(steps[over[0]] * updates_per_step) if len(over) else float("nan"),
+            "diverged_at_updates": (float(max(0.0, steps[over[0]] - learning_starts) * updates_per_step) if len(over)
+                                    else float("nan")),
             "best": float(np.nanmax(e)), "final": float(np.mean(e[ok][-k:])),
             "target_gap_late": float(np.nanmean(np.abs(half))) if np.isfinite(half).any() else float("nan")}
 
