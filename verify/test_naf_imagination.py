@@ -418,3 +418,40 @@ def test_config_labels_and_errors():
     with pytest.raises(ConfigError, match="unknown model-based NAF method"):
         mb_config("imr2", "reacher")
     assert mb_loop.MB_COLUMNS[0] == "fictional_size"
+
+
+def test_pooled_tvlg_fit_takes_the_last_real_episodes_and_keeps_the_window_default():
+    """TVLGConfig.pool_episodes (issue 17 item 2, off by default): the fit's episodes are the refit window (the
+    thesis's n = 5) unless pooled, then the last ``pool_episodes`` real episodes; the GMM prior keeps its own
+    last ``prior_episodes``; a pool smaller than the window is refused; with n = 5 samples a time step the
+    per-step [s; a] covariance has rank at most 4, with 20 pooled it is full rank."""
+    from common.config import ConfigError
+    from common.tvlg import TVLGConfig
+    from papers.naf_icml16.mb_loop import MBNAFConfig, history_length, tvlg_fit_data
+
+    history, window = list(range(30)), [25, 26, 27, 28, 29]
+    assert tvlg_fit_data(window, history, TVLGConfig()) == (window, history[-20:])
+    assert tvlg_fit_data(window, history, TVLGConfig(pool_episodes=20)) == (history[-20:], history[-20:])
+    assert history_length(MBNAFConfig(model="tvlg")) == 0  # prior-free, unpooled: no history kept (as before)
+    assert history_length(MBNAFConfig(model="tvlg", tvlg=TVLGConfig(prior="gmm"))) == 20
+    assert history_length(MBNAFConfig(model="tvlg", tvlg=TVLGConfig(pool_episodes=30))) == 30
+    assert history_length(MBNAFConfig(model="true", tvlg=TVLGConfig(pool_episodes=30))) == 0
+    with pytest.raises(ConfigError, match="pool_episodes = 3 is below the refit window's n = 5"):
+        MBNAFConfig(model="tvlg", tvlg=TVLGConfig(pool_episodes=3))
+    # what pooling buys: on a linear system s' = A s + B a (6-D s, 3-D a, 9-D [s; a]), 5 episodes a time step leave the
+    # fit's covariance of rank 4 and the action directions outside their span unfitted; 20 recover B
+    from common.tvlg import fit_tvlg
+
+    rng = np.random.default_rng(0)
+    A, B = 0.9 * np.eye(6), rng.standard_normal((6, 3))
+
+    def episodes(n, T=4):
+        s = np.zeros((n, T + 1, 6))
+        s[:, 0] = 0.1 * rng.standard_normal((n, 6))
+        a = rng.standard_normal((n, T, 3))
+        for t in range(T):
+            s[:, t + 1] = s[:, t] @ A.T + a[:, t] @ B.T
+        return s, a
+
+    err = {n: np.abs(fit_tvlg(*episodes(n), TVLGConfig()).F[:, :, 6:] - B).max() for n in (5, 20)}
+    assert err[20] < 1e-3 < 0.1 < err[5], err

@@ -142,7 +142,8 @@ def _algorithm_2() -> dict[str, Method]:
     """Algorithm 2's methods: ``<label>-<model>`` for every thesis label (``mb_loop.MB_METHODS``) and model
     (``imagination.MODELS``; NAF alone, ``naf_mb``, with the true model, which it never calls), each also with batch
     norm off (``-bn0``, against 3.3.2's fixed "on"); the grids' variants (imagination off after 20 episodes, 3.3.3;
-    TVLG under Levine & Abbeel 2014's GMM prior, ``common.tvlg``; issue 17's batch-norm fixes, :data:`BN_FIXES`); and
+    TVLG under Levine & Abbeel 2014's GMM prior, ``common.tvlg``, or fitted to the last 20 real episodes, ``-pool20``;
+    issue 17's batch-norm fixes, :data:`BN_FIXES`); and
     the grids' short names ``naf[-<variant>]`` for ``naf_mb-true[-<variant>]`` (Table 3.3's "-")."""
     from common.tvlg import TVLGConfig
     from papers.naf_icml16.imagination import MODELS
@@ -161,6 +162,7 @@ def _algorithm_2() -> dict[str, Method]:
     gmm = {"mb": {"tvlg": TVLGConfig(prior="gmm")}}
     for name, base, changes in (("imr-tvlg-off20", "imr-tvlg", {"mb": {"imagination_off_episode": 20}}),
                                 ("imr-tvlg-gmm", "imr-tvlg", gmm), ("imr-tvlg-gmm-bn0", "imr-tvlg-bn0", gmm),
+                                ("imr-tvlg-pool20", "imr-tvlg", {"mb": {"tvlg": TVLGConfig(pool_episodes=20)}}),
                                 *((f"{b}-{f}", b, c) for b in ("naf_mb-true", "imr-true", "imr-tvlg")
                                   for f, c in BN_FIXES.items() if f != "mix" or b != "naf_mb-true")):
         out[name] = out[base].variant(name, f"{out[base].doc}, {name[len(base) + 1:]}", **changes)

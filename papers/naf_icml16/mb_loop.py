@@ -127,6 +127,22 @@ class MBNAFConfig:
             raise ConfigError(f"MBNAFConfig.ilqg_replan_every (MPC) needs model 'true', got {self.model!r}")
         if self.ilqg_replan_every is not None and self.ilqg_replan_every > self.mpc_horizon:
             raise ConfigError(f"MBNAFConfig.ilqg_replan_every = {self.ilqg_replan_every} exceeds mpc_horizon = {self.mpc_horizon}")
+        if 0 < self.tvlg.pool_episodes < self.refit_episodes:
+            raise ConfigError(f"TVLGConfig.pool_episodes = {self.tvlg.pool_episodes} is below the refit window's "
+                              f"n = {self.refit_episodes}: a pooled fit takes at least the window (0: the window alone)")
+
+
+def history_length(cfg: MBNAFConfig) -> int:
+    """How many of the last real episodes the loop keeps (``H``): the GMM prior's and the pooled fit's (0: none)."""
+    if cfg.model != "tvlg":
+        return 0
+    return max(cfg.tvlg.prior_episodes if cfg.tvlg.prior != "none" else 0, cfg.tvlg.pool_episodes)
+
+
+def tvlg_fit_data(window: list, history: list, cfg: TVLGConfig) -> tuple[list, list]:
+    """``(the episodes the TVLG is fitted to, the episodes its GMM prior is fitted to)``: the refit window, or with
+    ``pool_episodes`` the last that many real episodes (the window among them); the prior's last ``prior_episodes``."""
+    return (history[-cfg.pool_episodes:] if cfg.pool_episodes else window), history[-cfg.prior_episodes:]
 
 
 # 3.3.2: "the hyper-parameters were fixed (batch normalization is on, learning rate is 1e-3, and exploration
@@ -415,7 +431,8 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
         if cfg.model == "tvlg":
             if mb["tvlg"] is not None:
                 host["model_error"] = one_step_error(mb["tvlg"].predict, oracle, window)
-            mb["tvlg"] = TVLGModel.fit(oracle, window, cfg.tvlg, mb["H"], np.random.default_rng([seed, host["episodes"]]))
+            episodes, history = tvlg_fit_data(window, mb["H"], cfg.tvlg)
+            mb["tvlg"] = TVLGModel.fit(oracle, episodes, cfg.tvlg, history, np.random.default_rng([seed, host["episodes"]]))
             if cfg.ilqg_fraction > 0:
                 try:
                     mb["kl"] = tvlg_kl_controller(oracle, mb["tvlg"], window, cfg.kl_eps_per_step, cfg.kl,
@@ -470,8 +487,8 @@ def run_mb_naf(agent: NAF, make_env: Callable[[int], gym.Env], cfg: MBNAFConfig,
             host["pending_returns"].append(ep_return)
             ep_return = 0.0
             mb["B"].append(Episode(np.stack(ep.states), np.stack(ep.actions)))
-            if cfg.model == "tvlg" and cfg.tvlg.prior != "none":
-                mb["H"] = [*mb["H"], mb["B"][-1]][-cfg.tvlg.prior_episodes:]
+            if history_length(cfg):
+                mb["H"] = [*mb["H"], mb["B"][-1]][-history_length(cfg):]
             if len(mb["B"]) >= cfg.refit_episodes:
                 end_window()
         else:
