@@ -106,3 +106,21 @@ def test_ray_backend_two_actor_collectors_feed_the_learner_and_shut_down(tmp_pat
 def test_ray_address_needs_the_ray_backend():
     with pytest.raises(ConfigError, match="needs backend = 'ray'"):
         AsyncConfig(address="10.0.0.1:6379")
+
+
+def test_sync_control_keeps_the_update_to_data_ratio_and_is_reproducible(tmp_path):
+    """The synchronous control (backend "sync", issue 17 item 4): the same workers stepped in the trainer's process,
+    learning_starts + updates x workers x control_hz / update_hz env steps (2 workers: 0.4 per update, 2.5 updates
+    per step), no wall clock, so two runs are bitwise the same; the workers take turns."""
+    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=600, eval_every_updates=300, backend="sync", **FAST)
+    rows = [run_async(hparams.naf_config("naf"), cfg, tmp_path / d, seed=0) for d in ("a", "b")]
+    ma, mb = _metrics(tmp_path / "a"), _metrics(tmp_path / "b")
+    meta = json.loads((tmp_path / "a" / "meta.json").read_text())
+    # env steps delivered by each evaluation row: at most one unsent chunk (send_every = 10) per worker behind
+    for u, steps in zip(ma["updates"], ma["env_steps"], strict=True):
+        taken = cfg.learning_starts + np.ceil(u * 2 * cfg.control_hz / cfg.update_hz)
+        assert taken - 2 * cfg.send_every <= steps <= taken, (u, steps, taken)
+    assert abs(meta["steps_by_worker"][0] - meta["steps_by_worker"][1]) <= cfg.send_every  # in turn
+    for k in ("env_steps", "eval_return", "loss", "q_mean"):
+        np.testing.assert_array_equal(ma[k], mb[k])
+    assert rows[0]["env_steps"] == rows[1]["env_steps"]

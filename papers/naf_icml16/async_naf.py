@@ -35,6 +35,7 @@ the replay and the counters); a killed run resumes from its last checkpoint with
 from __future__ import annotations
 
 import functools
+import math
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -86,7 +87,9 @@ class AsyncConfig:
     # ours (issue 17): where the collectors run. "process": spawned processes on this machine, parameters through
     # shared memory; "ray": Ray actors (local instance, or the cluster at `address`), parameters through the
     # object store; the trainer, its rates and its updates are the same code in both.
-    backend: str = hp("process", choices=("process", "ray"))
+    # "sync": the synchronous control (the same workers stepped in the trainer's process at the same update-to-data
+    # ratio, no wall clock).
+    backend: str = hp("process", choices=("process", "ray", "sync"))
     address: str = ""  # backend "ray": a cluster's address (ray start --head prints it); "" starts a local instance
 
     def __post_init__(self):
@@ -123,40 +126,57 @@ def _policy_tree(state):
 # ----------------------------------------------------------------------------------------------
 
 
+class Stepper:
+    """One worker's task, policy copy and noise: :meth:`step` takes one env step with the latest parameters it was
+    given (:meth:`set_params`) and returns a message of transitions every ``send_every`` steps or at an episode's
+    end (else None). The collectors of every backend are this."""
+
+    def __init__(self, k: int, agent_cfg: dict, cfg: dict, seed: int):
+        self.k, self.cfg = k, AsyncConfig(**cfg)
+        self.agent = NAF(hparams.NAFConfig(**agent_cfg), *_dims(self.cfg.task))
+        self.state = self.agent.init(jax.random.PRNGKey(seed))
+        self._unravel = ravel_pytree(_policy_tree(self.state))[1]
+        self._act = jax.jit(self.agent.act, static_argnames=("explore",))
+        self.env = tasks.make(self.cfg.task, seed=seed)
+        self._to_env = action_map(self.env.action_space)
+        self.version, self._rows = -1, []
+        self._obs, _ = self.env.reset(seed=seed)
+        self.state = self.agent.episode_start(self.state)
+
+    def set_params(self, version: int, flat) -> None:
+        params, stats = self._unravel(jnp.asarray(flat))
+        self.state, self.version = self.state._replace(params=params, stats=stats), version
+
+    def step(self) -> dict | None:
+        o = obs_fn(self._obs)
+        self.state, a = self._act(self.state, o, explore=True)
+        a = np.asarray(a)
+        self._obs, r, term, trunc, _ = self.env.step(self._to_env(a))
+        self._rows.append((o, a, np.float32(r), obs_fn(self._obs), np.float32(term), np.float32(trunc)))
+        if term or trunc:
+            self._obs, _ = self.env.reset()
+            self.state = self.agent.episode_start(self.state)
+        if len(self._rows) < self.cfg.send_every and not (term or trunc):
+            return None
+        fields = [np.stack(x) for x in zip(*self._rows, strict=True)]
+        self._rows = []
+        return {"worker": self.k, "version": self.version, "episodes": int(term or trunc),
+                **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))}
+
+
 def collect(k: int, agent_cfg: dict, cfg: dict, seed: int, latest: Callable[[int], tuple[int, Any] | None],
             emit: Callable[[dict], None], stopped: Callable[[], bool]) -> None:
-    """One worker's loop, the same on both backends: act with the latest published policy plus its own noise
-    (``latest(seen_version)`` gives ``(version, flat parameters)`` when a newer one is out, else None), send
-    transitions (``emit``, chunks of ``send_every`` steps) and keep its rate, until ``stopped()``."""
-    c = AsyncConfig(**cfg)
-    agent = NAF(hparams.NAFConfig(**agent_cfg), *_dims(c.task))
-    state = agent.init(jax.random.PRNGKey(seed))
-    _, unravel = ravel_pytree(_policy_tree(state))
-    act = jax.jit(agent.act, static_argnames=("explore",))
-    env = tasks.make(c.task, seed=seed)
-    to_env = action_map(env.action_space)
-    period = 1.0 / (c.control_hz * c.time_scale)
-    seen, rows, next_t = -1, [], time.perf_counter()
-    obs, _ = env.reset(seed=seed)
-    state = agent.episode_start(state)
+    """One asynchronous worker's loop (backends "process" and "ray"): a :class:`Stepper` with the latest published
+    policy (``latest(seen_version)`` gives ``(version, flat parameters)`` when a newer one is out, else None), its
+    messages to ``emit``, at ``control_hz * time_scale`` steps per second of wall time, until ``stopped()``."""
+    w = Stepper(k, agent_cfg, cfg, seed)
+    period = 1.0 / (w.cfg.control_hz * w.cfg.time_scale)
+    next_t = time.perf_counter()
     while not stopped():
-        if (new := latest(seen)) is not None:
-            seen, flat = new
-            params, stats = unravel(jnp.asarray(flat))
-            state = state._replace(params=params, stats=stats)
-        o = obs_fn(obs)
-        state, a = act(state, o, explore=True)
-        a = np.asarray(a)
-        obs, r, term, trunc, _ = env.step(to_env(a))
-        rows.append((o, a, np.float32(r), obs_fn(obs), np.float32(term), np.float32(trunc)))
-        if term or trunc:
-            obs, _ = env.reset()
-            state = agent.episode_start(state)
-        if len(rows) >= c.send_every or term or trunc:
-            fields = [np.stack(x) for x in zip(*rows, strict=True)]
-            emit({"worker": k, "version": seen, "episodes": int(term or trunc),
-                  **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))})
-            rows = []
+        if (new := latest(w.version)) is not None:
+            w.set_params(*new)
+        if (msg := w.step()) is not None:
+            emit(msg)
         next_t += period
         time.sleep(max(0.0, next_t - time.perf_counter()))
 
@@ -256,7 +276,7 @@ class _ProcessCollectors:
             self._published[:] = flat
             self._version.value += 1
 
-    def messages(self) -> list[dict]:
+    def messages(self, host: dict) -> list[dict]:
         out = []
         while True:
             try:
@@ -310,7 +330,7 @@ class _RayCollectors:
             if self._codes[k] is None:
                 h.set_params.remote(self._version, ref)
 
-    def messages(self) -> list[dict]:
+    def messages(self, host: dict) -> list[dict]:
         ready, _ = self._ray.wait(list(self._pending), num_returns=len(self._pending), timeout=0)
         out = []
         for ref in ready:
@@ -335,6 +355,44 @@ class _RayCollectors:
             self._ray.kill(h)
         if self._started:
             self._ray.shutdown()
+
+
+class _SyncCollectors:
+    """Backend "sync", the synchronous control: the workers' :class:`Stepper` objects run in the trainer's process in
+    lockstep with the updates; before each call of updates the workers (in turn) are stepped until ``learning_starts
+    + updates * workers * control_hz / update_hz`` env steps are taken: the rates' update-to-data ratio (5, 2.5, 1.25
+    updates per env step at 1, 2, 4 workers) with no wall clock, no arrival order, and so reproducible bitwise."""
+
+    def __init__(self, agent_cfg: dict, cfg: AsyncConfig, seeds: list[int], n_params: int):
+        self.handles = [Stepper(k, agent_cfg, asdict(cfg), wseed) for k, wseed in enumerate(seeds)]
+        self._per_update = len(seeds) * cfg.control_hz / cfg.update_hz
+        self._learning_starts = cfg.learning_starts
+        self._stepped: int | None = None  # env steps taken (set from the run's count on the first call: resume)
+        self.version = 0
+
+    def publish(self, flat: np.ndarray) -> None:
+        self.version += 1
+        for w in self.handles:
+            w.set_params(self.version, flat)
+
+    def messages(self, host: dict) -> list[dict]:
+        if self._stepped is None:
+            self._stepped = host["env_steps"]
+        target = self._learning_starts + math.ceil(host["updates"] * self._per_update)
+        out = []
+        while self._stepped < target:
+            msg = self.handles[self._stepped % len(self.handles)].step()
+            self._stepped += 1
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def exitcodes(self) -> list:
+        return [None] * len(self.handles)
+
+    def close(self) -> None:
+        for w in self.handles:
+            w.env.close()
 
 
 _LIGHT_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"  # collectors: one thread each
@@ -362,7 +420,7 @@ class _light_xla:
 def _drain(collectors, replay, add: Callable, pad: int, host: dict):
     """Move every chunk the collectors sent since the last call into the replay (padded to ``pad`` rows, the
     padding masked out); count its env steps, episodes and the sending collector's steps in ``host``."""
-    for msg in collectors.messages():
+    for msg in collectors.messages(host):
         n = len(msg["reward"])
         items = {f: np.zeros((pad, *np.shape(msg[f])[1:]), np.float32) for f in replay.data}
         for f in replay.data:
@@ -431,7 +489,8 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
     jax.block_until_ready(update(jax.tree_util.tree_map(jnp.copy, carry), replay, n=cfg.chunk))
     greedy(carry.agent, jnp.zeros((obs_dim,), jnp.float32))
     seeds = [seed * 1000 + 17 * k + 1 + 7919 * host["restarts"] for k in range(cfg.workers)]
-    collectors = (_RayCollectors if cfg.backend == "ray" else _ProcessCollectors)(asdict(agent_cfg), cfg, seeds, n_params)
+    backends = {"process": _ProcessCollectors, "ray": _RayCollectors, "sync": _SyncCollectors}
+    collectors = backends[cfg.backend](asdict(agent_cfg), cfg, seeds, n_params)
 
     def publish():
         collectors.publish(np.asarray(ravel_pytree(_policy_tree(carry.agent))[0]))
@@ -489,7 +548,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                 if host["updates"] == 0:
                     carry = log_row(carry)  # the untrained policy
             wait = t_train0 + (host["updates"] - u_train0) / (cfg.update_hz * cfg.time_scale) - time.perf_counter()
-            if wait > 0:
+            if wait > 0 and cfg.backend != "sync":  # (the synchronous control keeps the ratio by its steps)
                 time.sleep(wait)
             n = min(cfg.chunk, cfg.total_updates - host["updates"])
             carry, healthy = update(carry, replay, n=n)
@@ -542,10 +601,12 @@ METHODS: dict[str, Method] = {
     f"w{n}": Method(f"w{n}", functools.partial(_run, method=f"w{n}"), functools.partial(_presets, workers=n),
                     f"asynchronous NAF with {n} collector process{'es' if n > 1 else ''} (Fig. 3.7)")
     for n in (1, 2, 4)}
-METHODS.update({f"{k}-ray": m.variant(f"{k}-ray", m.doc + ", as Ray actors", **{"async": {"backend": "ray"}})
-                for k, m in list(METHODS.items())})
-"""fig_3_7's methods: 1, 2 and 4 collector processes, and the same as Ray actors (``w2-ray``: a local Ray instance,
-or the cluster that ``RAY_ADDRESS`` names); typed ``common.methods.Method``s, groups ``naf`` and ``async``."""
+METHODS.update({f"{k}-{b}": m.variant(f"{k}-{b}", m.doc + doc, **{"async": {"backend": b}})
+                for k, m in list(METHODS.items())
+                for b, doc in (("ray", ", as Ray actors"), ("sync", ": the synchronous control at its update-to-data ratio"))})
+"""fig_3_7's methods: 1, 2 and 4 collector processes, the same as Ray actors (``w2-ray``: a local Ray instance, or
+the cluster that ``RAY_ADDRESS`` names) and the synchronous control at each one's update-to-data ratio (``w2-sync``);
+typed ``common.methods.Method``s, groups ``naf`` and ``async``."""
 
 
 def workers_of(method: str, task: str = "reacher7dof") -> int:

@@ -340,14 +340,16 @@ TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
 # Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
 # (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 5 seeds; run
 # one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
+# With the synchronous control at each one's update-to-data ratio (issue 17; not throttled: minutes a run).
+_ASYNC_METHODS = ("w1", "w2", "w4", "w1-sync", "w2-sync", "w4-sync")
 _ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every_updates": 1_500,
                 "async.eval_episodes": 5, "async.checkpoint_every_updates": 15_000}
 _FIG_3_7_GRIDS = {
     "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
                   overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
                              "async.eval_every_updates": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
-    "local": Grid(("reacher7dof",), ("w1", "w2", "w4"), LOCAL_SEEDS, overrides=_ASYNC_LOCAL),
-    "paper": Grid(("reacher7dof",), ("w1", "w2", "w4"), (0, 1, 2, 3, 4),
+    "local": Grid(("reacher7dof",), _ASYNC_METHODS, LOCAL_SEEDS, overrides=_ASYNC_LOCAL),
+    "paper": Grid(("reacher7dof",), _ASYNC_METHODS, (0, 1, 2, 3, 4),
                   overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every_updates": 30_000}),
 }
 
