@@ -316,7 +316,7 @@ def test_diagnose_by_method_counts_diverged_seeds_and_skips_unfinished_runs(tmp_
     def run(method, seed, q, e, state="done"):
         d = tmp_path / method / f"seed{seed}"
         d.mkdir(parents=True)
-        lines = [f"{1000 * (i + 1)},{10 * (i + 1)},{qi},{ei},{0.1 * qi}" for i, (qi, ei) in enumerate(zip(q, e))]
+        lines = [f"{1000 * (i + 1)},{10 * (i + 1)},{qi},{ei},{0.1 * qi}" for i, (qi, ei) in enumerate(zip(q, e, strict=True))]
         (d / "metrics.csv").write_text("env_steps,episodes,q_mean,eval_return,bn_target_gap\n" + "\n".join(lines) + "\n")
         runs.write_status(d, state, "")
         runs.atomic_write_text(d / "config.json", runs.json_text({"agent": {"updates_per_step": 5},
