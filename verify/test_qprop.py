@@ -12,6 +12,7 @@ tested as it is, not a re-built copy of it. Tiny networks and batches throughout
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -1087,3 +1088,26 @@ def test_fit_critic_bootstraps_through_target_at_mu_except_on_termination():
     mean_loss, q = _chain_fit(cfg, policy, q0, q0, rb, states, act, 2000)
     assert np.isfinite(mean_loss) and mean_loss < 3.0, mean_loss
     np.testing.assert_allclose(q[:3], [1 + g * (2 + g * 3), 2 + g * 3, 3.0], atol=0.05)
+
+
+def test_offpolicy_eta_one_is_rllab_weight_on_replay_states():
+    """IPGConfig.offpolicy_eta (issue 18): with Q-Prop's Taylor CV, conservative eta and beta states from the
+    replay, the analytic term's weight is the batch mean of eta (ours, the default) or 1 (rllab++): the critic
+    term's gradient norm scales by exactly 1 / mean(eta), the likelihood-ratio term is the same, and on-policy
+    (beta = pi) the option changes nothing."""
+    policy, critic, cv_critic, batch, rb, _, key = _tiny_problem()
+    cases = [("taylor", "conservative", 0.0, "last", True, True, 1)] * 2 + [("taylor", "conservative", 0.0, "pi", True, True, 1)] * 2
+    cfgs = [(dataclasses.replace(c, offpolicy_eta=o), r) for ((c, r), o) in
+            zip([_surr_cfg(x) for x in cases], ("mean_eta", "one", "mean_eta", "one"), strict=True)]
+
+    def run(*a):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(trpo, "trust_region_step", _record_step)
+            return [ipg.policy_update(cfg, *a, jnp.asarray(ready))[1] for cfg, ready in cfgs]
+
+    mean_eta, one, pi_mean, pi_one = [{k: float(m[k]) for k in ("lr_grad_norm", "critic_grad_norm", "eta_mean")}
+                                      for m in _jit(run)(policy, critic, cv_critic, rb, batch, key)]
+    assert 0.0 < mean_eta["eta_mean"] < 1.0  # conservative eta drops some samples: the two weights differ
+    np.testing.assert_allclose(one["critic_grad_norm"] * mean_eta["eta_mean"], mean_eta["critic_grad_norm"], rtol=1e-5)
+    assert one["lr_grad_norm"] == mean_eta["lr_grad_norm"]
+    assert pi_one == pi_mean

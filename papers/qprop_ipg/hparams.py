@@ -30,6 +30,10 @@ class IPGConfig:
     eta: str = hp("standard", choices=ETAS)  # Q-Prop's CV weight: 1, 1[A_hat A_bar > 0] (conservative) or sign (aggressive)
     beta: str = hp("pi", choices=BETAS)  # Algorithm 3 line 11: analytic-term states: on-policy batch, uniform replay, last replay
     beta_size: int = hp(0, lo=0)  # M, the number of beta states for "rand"/"last" (0: the on-policy batch size; Table 4.2)
+    # Q-Prop's Taylor CV with beta != pi: the analytic term's weight on the replay states. "mean_eta" (ours, default:
+    # the batch mean of eta stands in, Eq. 4.5's second approximation); "one": rllab++'s (npo.py drops eta on the
+    # replay states: `reduce_mean(off_e_qval)  # * eta_var`); RESULTS.md "Fig. 4.1a", issue 18.
+    offpolicy_eta: str = hp("mean_eta", choices=("mean_eta", "one"))
     mc_samples: int = hp(1, lo=1)  # A.4.1: m = 1 reparameterized sample per state for E_pi Q_w
     exploration: str = hp("gaussian", choices=EXPLORATIONS)  # 4.4.2: on-policy Gaussian; "ou": mu + OU noise (IPG-nu=1-OU)
     ou_theta: float = hp(0.15, lo=0.0, hi=1.0, lo_open=True)  # REFERENCE.md: the rllab++ DDPG OU theta

@@ -19,7 +19,8 @@ whose gradient at theta_old is line 12 (the ratio's gradient there is grad log p
 term's weight b is nu without a control variate and 1 with one (line 6 / 8), generalized to
 (1 - nu) eta + nu for Q-Prop's per-sample eta (Eqs. 4.3-4.5 with eta kept: the CV's correction
 E_pi[eta grad Qbar] joins the nu term); off-policy (beta != pi) the batch mean of eta stands in,
-as Eq. 4.5's second approximation moves the correction to beta's states.
+as Eq. 4.5's second approximation moves the correction to beta's states (``offpolicy_eta = "one"``:
+1 instead, as rllab++ does).
 
 Control variates (``cv``):
 - ``taylor`` (Q-Prop, Gu et al. 2017, REFERENCE.md): first-order expansion of Q_w around the mean,
@@ -205,8 +206,10 @@ def policy_update(cfg: IPGConfig, policy: dict, critic: list, cv_critic: list, r
         b = jnp.asarray(cfg.nu)
     elif cfg.cv == "reparam":
         b = jnp.asarray(1.0)
-    else:  # taylor with eta: (1 - nu) eta + nu, per state on-policy, batch mean off-policy
-        b = (1.0 - cfg.nu) * (eta if cfg.beta == "pi" else _masked_mean(eta, mask)) + cfg.nu
+    elif cfg.beta == "pi":  # taylor with eta: (1 - nu) eta + nu per state
+        b = (1.0 - cfg.nu) * eta + cfg.nu
+    else:  # off-policy: the batch mean of eta stands in, or 1 as in rllab++ (IPGConfig.offpolicy_eta)
+        b = (1.0 - cfg.nu) * (_masked_mean(eta, mask) if cfg.offpolicy_eta == "mean_eta" else 1.0) + cfg.nu
     b = jnp.where(critic_ready, b, 0.0)
     eps = jax.random.normal(k_eps, (cfg.mc_samples, *s_beta.shape[:1], act.shape[-1]), jnp.float32)
 
