@@ -172,5 +172,5 @@ def test_algorithm_2_and_async_grids():
     f37 = EXPERIMENTS["fig_3_7"].cells("local")
     assert sorted({workers_of(c.method) for c in f37}) == [1, 2, 4] and len(f37) == 30  # (3 async + 3 sync) x 5 seeds
     assert all(c.overrides_dict["async.time_scale"] == 1.0 for c in f37)  # the robots' 20 Hz / 100 Hz
-    with pytest.raises(ConfigError, match="unknown asynchronous NAF method 'w0'; known: \\['w1', 'w2', 'w4'\\]"):
+    with pytest.raises(ConfigError, match="unknown asynchronous NAF method 'w0'; known: \\['w1', 'w1-ray', 'w1-sync', 'w2'"):
         workers_of("w0")
