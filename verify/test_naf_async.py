@@ -91,7 +91,10 @@ def test_ray_backend_two_actor_collectors_feed_the_learner_and_shut_down(tmp_pat
     it trains, and the instance it started is shut down at the end."""
     import ray
 
-    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=600, eval_every_updates=300, backend="ray", **FAST)
+    # at 2 x the robots' rates (40 steps/s per actor, 200 updates/s): both actors, started and compiled before the
+    # run's clock (RayCollector.ready), send throughout the ~8 s it takes (at FAST's 50 x, 600 updates take 0.1 s)
+    cfg = AsyncConfig(task="cartpole", workers=2, total_updates=600, eval_every_updates=300, backend="ray",
+                      **{**FAST, "time_scale": 2.0})
     row = run_async(hparams.naf_config("naf"), cfg, tmp_path, seed=0)
     assert not ray.is_initialized()  # the local instance it started is gone
     meta = json.loads((tmp_path / "meta.json").read_text())

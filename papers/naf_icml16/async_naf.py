@@ -142,6 +142,7 @@ class Stepper:
         self.version, self._rows = -1, []
         self._obs, _ = self.env.reset(seed=seed)
         self.state = self.agent.episode_start(self.state)
+        self._act(self.state, obs_fn(self._obs), explore=True)  # compiled now (its result dropped: no state moves)
 
     def set_params(self, version: int, flat) -> None:
         params, stats = self._unravel(jnp.asarray(flat))
@@ -164,12 +165,11 @@ class Stepper:
                 **dict(zip(("obs", "action", "reward", "next_obs", "terminated", "truncated"), fields, strict=True))}
 
 
-def collect(k: int, agent_cfg: dict, cfg: dict, seed: int, latest: Callable[[int], tuple[int, Any] | None],
-            emit: Callable[[dict], None], stopped: Callable[[], bool]) -> None:
-    """One asynchronous worker's loop (backends "process" and "ray"): a :class:`Stepper` with the latest published
-    policy (``latest(seen_version)`` gives ``(version, flat parameters)`` when a newer one is out, else None), its
-    messages to ``emit``, at ``control_hz * time_scale`` steps per second of wall time, until ``stopped()``."""
-    w = Stepper(k, agent_cfg, cfg, seed)
+def collect(w: Stepper, latest: Callable[[int], tuple[int, Any] | None], emit: Callable[[dict], None],
+            stopped: Callable[[], bool]) -> None:
+    """One asynchronous worker's loop (backends "process" and "ray"): the :class:`Stepper` ``w`` with the latest
+    published policy (``latest(seen_version)`` gives ``(version, flat parameters)`` when a newer one is out, else
+    None), its messages to ``emit``, at ``control_hz * time_scale`` steps per second of wall time, until ``stopped()``."""
     period = 1.0 / (w.cfg.control_hz * w.cfg.time_scale)
     next_t = time.perf_counter()
     while not stopped():
@@ -196,7 +196,7 @@ def collector_main(k: int, agent_cfg: dict, cfg: dict, seed: int, shm_name: str,
             with lock:
                 return version.value, published.copy()
 
-        collect(k, agent_cfg, cfg, seed, latest, out_queue.put, stop.is_set)
+        collect(Stepper(k, agent_cfg, cfg, seed), latest, out_queue.put, stop.is_set)
     finally:
         shm.close()
 
@@ -213,10 +213,11 @@ class RayCollector:
         self._out: list[dict] = []
         self._params: tuple[int, Any] | None = None
         self._error: str | None = None
+        stepper = Stepper(k, agent_cfg, cfg, seed)  # built and compiled before the actor answers (ready())
 
         def run():
             try:
-                collect(k, agent_cfg, cfg, seed, self._latest, self._emit, self._stop.is_set)
+                collect(stepper, self._latest, self._emit, self._stop.is_set)
             except BaseException as e:  # noqa: BLE001 - reported to the trainer by take()
                 self._error = f"{type(e).__name__}: {e}"
 
@@ -231,6 +232,10 @@ class RayCollector:
     def _emit(self, msg: dict) -> None:
         with self._lock:
             self._out.append(msg)
+
+    def ready(self) -> bool:
+        """True once the actor is constructed: its task, policy copy and compiled act exist."""
+        return True
 
     def set_params(self, version: int, flat: np.ndarray) -> None:
         with self._lock:
@@ -315,6 +320,7 @@ class _RayCollectors:
         env = {"env_vars": {"XLA_FLAGS": _LIGHT_XLA, "RAY_USAGE_STATS_ENABLED": "0"}}
         self.handles = [actor.options(runtime_env=env, name=None).remote(k, agent_cfg, asdict(cfg), wseed)
                         for k, wseed in enumerate(seeds)]
+        ray.get([h.ready.remote() for h in self.handles])  # every collector built before the run's clock starts
         self._codes: list = [None] * len(seeds)
         self._pending = {h.take.remote(): k for k, h in enumerate(self.handles)}
         self._version = 0
