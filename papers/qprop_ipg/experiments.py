@@ -81,13 +81,19 @@ LOCAL = {"loop.total_steps": 500_000}
 PAPER = {"loop.total_steps": 10_000_000}
 # DDPG (fig_4_1b) runs the shared off-policy loop, whose keys differ; its budgets in env steps.
 def _ddpg_loop(budget: dict) -> dict:
-    """The budget's env steps, tests every 25,000 steps (the IPG runs' 5 iterations of 5,000) on 3 episodes."""
-    return {"ddpg": {**budget, "loop.eval_every": 25_000, "loop.eval_episodes": 3, "loop.checkpoint_every": 100_000}}
+    """The budget's env steps, tests every 25,000 steps (the IPG runs' 5 iterations of 5,000) on 3 episodes
+    unless ``budget`` sets its own schedule."""
+    return {"ddpg": {"loop.eval_every": 25_000, "loop.eval_episodes": 3, "loop.checkpoint_every": 100_000, **budget}}
 
 
+# issue 18: the shared off-policy loop runs DDPG at ~190 env steps/s on the 2-core VM (make bench), about 45 min
+# per 500,000-step run, so at the local budget Fig. 4.1b's DDPG cells run the first 100,000 env steps only (about
+# 9 min a run; a cut stated beside its curve in RESULTS.md). The paper budget runs all 10M.
+LOCAL_DDPG = {"loop.total_steps": 100_000, "loop.eval_every": 10_000, "loop.checkpoint_every": 25_000}
 _SMOKE_DDPG = {"ddpg": {"loop.total_steps": 1500, "loop.learning_starts": 500, "loop.eval_every": 500,
                         "loop.eval_episodes": 1, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}}
 BUDGETS = {"smoke": SMOKE, "local": LOCAL, "paper": PAPER}
+_DDPG_BUDGETS = {"local": LOCAL_DDPG, "paper": PAPER}
 
 
 def single_run_overrides(budget: str, method: str) -> dict:
@@ -95,7 +101,7 @@ def single_run_overrides(budget: str, method: str) -> dict:
     if budget not in BUDGETS:
         raise ConfigError(f"unknown budget {budget!r}; known: {list(BUDGETS)}")
     if method == "ddpg":
-        return {**_SMOKE_DDPG["ddpg"]} if budget == "smoke" else _ddpg_loop(BUDGETS[budget])["ddpg"]
+        return {**_SMOKE_DDPG["ddpg"]} if budget == "smoke" else _ddpg_loop(_DDPG_BUDGETS[budget])["ddpg"]
     return dict(BUDGETS[budget])
 
 TABLE_4_2_METHODS = tuple(m for m in hparams.METHODS if m.endswith(("-pi", "-rand"))
@@ -124,7 +130,7 @@ def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[
     smoke_m = tuple(m for m in local_methods if m != "ddpg")[:2]
     skip = tuple((t, m) for t, keep in (local_only or {}).items() for m in local_methods if m not in keep)
     return {"smoke": grid(local_tasks[:1], smoke_m, (0,), SMOKE, _SMOKE_DDPG),
-            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL), skip),
+            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL_DDPG), skip),
             "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(PAPER))}
 
 
