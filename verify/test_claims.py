@@ -339,6 +339,6 @@ def test_max_average_return_per_seed_is_the_value_at_the_mean_curves_peak(tmp_pa
 def test_local_budgets_run_five_seeds():
     """Issue 15: every learning experiment's local grid runs at least 5 seeds (the 3.3.1 sweep is a search)."""
     for name, e in sweep.discover_experiments().items():
-        if name == "sweep_3_3_1":
+        if name in ("sweep_3_3_1", "screen_3_2"):  # hyperparameter searches (screen_3_2: 2 seeds, issue 17)
             continue
         assert len(e.grids["local"].seeds) >= stats.MIN_SEEDS, name

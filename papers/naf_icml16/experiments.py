@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -258,7 +259,7 @@ _FIG_3_3_GRIDS = {
 }
 
 
-_SWEEP = tuple(m for m in ALGORITHM_1 if m.count("-") == 3)  # the 36 sweep points (NAF and DDPG)
+_SWEEP = tuple(_point_name(a, *pt) for pt in hparams.sweep_points() for a in ("naf", "ddpg"))  # the 36 sweep points
 _SWEEP_GRIDS = {
     "smoke": _grid("smoke", ("cartpole",), _SWEEP[:2], (0,)),
     # one seed per point: a hyperparameter search that picks the sweep point, not a verdict (those come from
@@ -266,6 +267,56 @@ _SWEEP_GRIDS = {
     "local": _grid("local", ("cartpole",), _SWEEP, (0,)),
     "paper": _grid("paper", TASKS, _SWEEP, (0, 1, 2)),
 }
+
+# Issue 17 item 3: Table 3.2 beyond one sweep point. Screening (screen_3_2): the 3.3.1 sweep at two values of each
+# of its three dimensions (batch norm off / on x Adam lr 1e-4 / 1e-3 x OU sigma 0.1 / 0.3: 8 points; lr 1e-2 and
+# sigma 1.0, the sweep's extremes, cut), NAF and DDPG, on reacher, peg, cartpole and on cheetah and walker2d (the
+# thesis's two domains where DDPG wins), 2 seeds at half the local episodes. papers.naf_icml16.best_points then
+# picks each (domain, algorithm)'s best point from the screening's report (results/issue17/screen_3_2_best.json),
+# and table_3_2_best runs those points at the local budget with LOCAL_SEEDS.
+SCREEN_POINTS = tuple((bn, lr, noise) for bn in (False, True) for lr in (1e-4, 1e-3) for noise in (0.1, 0.3))
+SCREEN_METHODS = tuple(_point_name(a, *pt) for a in ("naf", "ddpg") for pt in SCREEN_POINTS)
+SCREEN_TASKS = ("reacher", "peg", "cartpole", "cheetah", "walker2d")
+SCREEN_SEEDS = (0, 1)
+
+
+def _screen_overrides(task: str) -> dict:
+    """Half the local episodes of ``task`` (cartpole, peg 100; the others 150), evaluations every 10 as there."""
+    h = tasks.spec(task).horizon
+    n = _LOCAL_EPISODES.get(task, _LOCAL_DEFAULT_EPISODES) // 2
+    return {**loop_overrides("local", task), "loop.total_steps": n * h}
+
+
+_SCREEN_GRIDS = {
+    "smoke": _grid("smoke", ("cartpole",), SCREEN_METHODS[:2], (0,)),
+    "local": Grid(SCREEN_TASKS, SCREEN_METHODS, SCREEN_SEEDS,
+                  task_overrides={t: _screen_overrides(t) for t in SCREEN_TASKS}),
+    "paper": _grid("paper", SCREEN_TASKS, SCREEN_METHODS, (0, 1)),
+}
+BEST_POINTS_FILE = Path(__file__).parent / "results" / "issue17" / "screen_3_2_best.json"
+
+
+def table_3_2_best_grids(best: Mapping[str, Mapping[str, str]]) -> dict[str, Grid]:
+    """Grids of table_3_2_best from ``best`` (task -> {"naf": point method, "ddpg": point method}, the file
+    :data:`BEST_POINTS_FILE` that ``papers.naf_icml16.best_points`` writes): each task runs its two chosen points
+    only, at the local budget and :data:`LOCAL_SEEDS` (paper: the paper budget, 5 seeds)."""
+    unknown = sorted({m for pts in best.values() for m in pts.values()} - set(ALGORITHM_1))
+    if unknown or not best:
+        raise ConfigError(f"best points {unknown or 'none'}: not methods of ALGORITHM_1 (a 3.3.1 sweep point, "
+                          f"e.g. {SCREEN_METHODS[0]!r}); rewrite {BEST_POINTS_FILE.name} with best_points")
+    task_list = tuple(best)
+    chosen = tuple(dict.fromkeys(m for t in task_list for m in best[t].values()))
+    skip = tuple((t, m) for t in task_list for m in chosen if m not in best[t].values())
+    return {"smoke": _grid("smoke", task_list[:1], tuple(best[task_list[0]].values()), (0,)),
+            "local": _grid("local", task_list, chosen, LOCAL_SEEDS, exclude=skip),
+            "paper": _grid("paper", task_list, chosen, (0, 1, 2, 3, 4), exclude=skip)}
+
+
+def table_3_2_best_numbers(best: Mapping[str, Mapping[str, str]]) -> dict:
+    """Table 3.2's numbers keyed by the chosen point methods (the thesis reports each domain's best point)."""
+    return {(t, m): TABLE_3_2_NUMBERS[(t, algo)] for t, pts in best.items() for algo, m in pts.items()
+            if (t, algo) in TABLE_3_2_NUMBERS}
+
 
 # Fig. 3.4 (Algorithm 2). Local: the single-target reacher (3.3.3), where all three models apply and one
 # plain-NAF baseline serves them all: NAF 200 episodes, imagination runs 60 (each of their env steps costs
@@ -361,6 +412,17 @@ def _experiment(name: str, grids: dict[str, Grid], source: str, description: str
 
 
 _ALG2 = {"run": "experiments:run_mb_cell", "methods": ALGORITHM_2}
+
+
+def _table_3_2_best() -> tuple[Experiment, ...]:
+    """table_3_2_best, once the screening's choice (:data:`BEST_POINTS_FILE`) is committed; before it, none."""
+    if not BEST_POINTS_FILE.exists():
+        return ()
+    best = json.loads(BEST_POINTS_FILE.read_text())["best"]
+    return (_experiment("table_3_2_best", table_3_2_best_grids(best), "Table 3.2", "Table 3.2 at each domain's best "
+                        "point of the screen_3_2 sweep (issue 17)", paper_numbers=table_3_2_best_numbers(best)),)
+
+
 EXPERIMENTS = {e.name: e for e in (
     _experiment("table_3_2", _TABLE_3_2_GRIDS, "Table 3.2", "Table 3.2: NAF vs DDPG (2x200 ReLU, I = 5) at one sweep "
                 "point (BN off, lr 1e-3, noise 0.3)", paper_numbers=TABLE_3_2_NUMBERS),
@@ -368,6 +430,9 @@ EXPERIMENTS = {e.name: e for e in (
                 "Fig. 3.3: NAF vs NAF-P (precision-term OU innovations from step 50,000) vs DDPG"),
     _experiment("sweep_3_3_1", _SWEEP_GRIDS, "Table 3.2",
                 "3.3.1 sweep: batch norm x Adam lr {1e-4, 1e-3, 1e-2} x noise {0.1, 0.3, 1.0}"),
+    _experiment("screen_3_2", _SCREEN_GRIDS, "Table 3.2", "Issue 17: the 3.3.1 sweep reduced to 8 points (batch norm x "
+                "lr {1e-4, 1e-3} x noise {0.1, 0.3}), NAF and DDPG, 2 seeds at half the local episodes"),
+    *_table_3_2_best(),
     _experiment("fig_3_4", _FIG_3_4_GRIDS, "Fig. 3.4", "Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF "
                 "vs iLQG mixing vs imagination rollouts (true, TVLG, NN models)", **_ALG2),
     _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "Issue 17: plain batch-normed NAF (Algorithm 2, no model) with "
