@@ -36,6 +36,7 @@ import argparse
 import csv
 import dataclasses
 import io
+import json
 import math
 import os
 import sys
@@ -385,6 +386,40 @@ def _cut(run: RunRecord, column: str, budget: float | None, budget_column: str) 
     return {k: v[keep] for k, v in m.items()}
 
 
+def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+CONFIG_KEYS_PER_SEED = ("seed",)
+"""config.json keys that differ between the seeds of one cell by design."""
+
+
+def config_differences(group: Sequence[RunRecord], limit: int = 4) -> str | None:
+    """None if the runs of one (task, method) recorded the same ``config.json`` apart from the seed; else which
+    keys differ and how (a key absent from a run's config, e.g. a field added after it ran, counts as differing):
+    seeds run with different code defaults must not be averaged silently (issue 17: a default changed)."""
+    flats = {r.seed: _flat(r.config) for r in group if r.config}
+    if len(flats) < 2:
+        return None
+    keys = sorted({k for f in flats.values() for k in f} - set(CONFIG_KEYS_PER_SEED))
+    diff = [k for k in keys
+            if len({json.dumps(f[k], sort_keys=True, default=str) if k in f else "<absent>" for f in flats.values()}) > 1]
+    if not diff:
+        return None
+    parts = []
+    for k in diff[:limit]:
+        vals = ", ".join(f"seed{sd} {f[k]!r}" if k in f else f"seed{sd} absent" for sd, f in sorted(flats.items()))
+        parts.append(f"{k} ({vals})")
+    more = f" and {len(diff) - limit} more" if len(diff) > limit else ""
+    return "the seeds ran different configurations: " + "; ".join(parts) + more
+
+
 def summarize(experiment: Experiment, records: Sequence[RunRecord], budget: str | None = None,
               runs_root: str = DEFAULT_RUNS_ROOT) -> Summary:
     """Compute the experiment's metric for every (task, method) from ``records``.
@@ -437,6 +472,9 @@ def summarize(experiment: Experiment, records: Sequence[RunRecord], budget: str 
                 continue
             cut.append((r, c))
         used += [r for r, _ in cut]
+        differs = config_differences([r for r, _ in cut])
+        if differs:
+            notes.append(f"{task}/{method}: {differs}")
         seeds = tuple(r.seed for r, _ in cut)
         if cut:
             curves[(task, method)] = align_curves([c["env_steps"] for _, c in cut], [c[metric.column] for _, c in cut])

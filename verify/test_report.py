@@ -319,3 +319,21 @@ def test_a_curve_metric_merges_cell_by_cell_keeping_each_cells_summary(tmp_path)
     assert float(got["A"]["value"]) == 5.5 and float(got["B"]["value"]) == 4.5 and got["B"]["paper"] == "7.0"
     md = files.markdown.read_text()
     assert "the source's summary of the cell kept as it is (a curve metric)" in md and "| 0 1 | recorded |" in md
+
+
+def test_seeds_that_ran_different_configurations_are_flagged(tmp_path):
+    """A cell whose seeds recorded different config.json values (a default changed between sessions, issue 17)
+    carries a note naming the key and each seed's value; a field absent from one run's config counts too."""
+    exp = table32_experiment()
+    cfg = {"agent": {"lr": 1e-3, "bn_target_mode": "eval"}, "seed": 0, "task": "cartpole"}
+    for seed in (0, 1, 2):
+        d = write_run(tmp_path, exp, "cartpole", "NAF", seed, rows_from([-1.0, -0.5]))
+        runs.atomic_write_json(d / "config.json", {**cfg, "seed": seed})  # the same apart from the seed
+        d = write_run(tmp_path, exp, "cartpole", "DDPG", seed, rows_from([-1.0, -0.5]))
+        agent = {"lr": 1e-3} if seed == 0 else {"lr": 1e-3, "bn_target_mode": "train" if seed == 1 else "eval"}
+        runs.atomic_write_json(d / "config.json", {**cfg, "agent": agent, "seed": seed})
+    s = report.summarize(exp, report.load_runs(exp, tmp_path))
+    flagged = [n for n in s.notes if "different configurations" in n]
+    assert flagged == ["cartpole/DDPG: the seeds ran different configurations: agent.bn_target_mode "
+                       "(seed0 absent, seed1 'train', seed2 'eval')"]
+    assert "different configurations" in report.to_markdown(s)
