@@ -45,7 +45,7 @@ def _init(agent, seed=0):
         for i in range(len(sizes) - 1):
             lim = c.final_init if (i == len(sizes) - 2 and c.final_init is not None) else 1 / np.sqrt(sizes[i])
             layers.append({"w": _f32(rng.uniform(-lim, lim, (sizes[i], sizes[i + 1]))), "b": _f32(rng.uniform(-lim, lim, sizes[i + 1]))})
-        ins = sizes[:-1][:agent.n_bn]  # every layer's input, or all but the output layer's (bn_layers "hidden")
+        ins = sizes[:-1][:agent.bn_count(name)]  # every layer's input, or all but the output layer's
         params[name] = {"layers": layers, "bn": [{"scale": _f32(np.ones(d)), "offset": _f32(np.zeros(d))} for d in ins]}
         stats[name] = [{"mean": _f32(np.zeros(d)), "var": _f32(np.ones(d))} for d in ins]
     copy = lambda t: tmap(lambda x: _f32(np.asarray(x)), t)
@@ -238,7 +238,8 @@ def _t_heads(params, stats, x, n, shared, train, decay):
     return v, torch.tanh(m), L
 
 
-@pytest.mark.parametrize("variant", [{}, {"batch_norm": True}, {"shared_torso": True}], ids=["plain", "bn", "shared"])
+@pytest.mark.parametrize("variant", [{}, {"batch_norm": True}, {"batch_norm": True, "bn_target_mode": "eval"},
+                                     {"shared_torso": True}], ids=["plain", "bn", "bn-eval-target", "shared"])
 def test_loss_and_gradients_match_torch(variant):
     n, d, B, gamma, decay = 3, 4, 16, 0.95, 0.9
     agent = _agent(obs_dim=d, act_dim=n, gamma=gamma, bn_decay=decay, **variant)
@@ -258,8 +259,11 @@ def test_loss_and_gradients_match_torch(variant):
     tp, tt, ts, tts = T(params, True), T(target, False), T(stats, False), T(tstats, False)
     tb = {k: torch.tensor(np.asarray(v), dtype=torch.float64) for k, v in b.items()}
     shared = agent.cfg.shared_torso
-    with torch.no_grad():  # target: V' of the target network, batch norm in test mode (running statistics)
-        v_next = _t_heads(tt, tts, tb["next_obs"], n, shared, False, decay)[0]
+    # target: V' of the target network with the s' batch's statistics (bn_target_mode "train", the default), or in
+    # test mode with its running statistics ("eval"); torch updates its own copy of tts in train mode, unused after
+    train_target = agent.cfg.bn_target_mode == "train"
+    with torch.no_grad():
+        v_next = _t_heads(tt, tmap(lambda x: x.clone(), tts), tb["next_obs"], n, shared, train_target, decay)[0]
         ty = tb["reward"] + gamma * (1 - tb["terminated"]) * v_next
     v, mu, L = _t_heads(tp, ts, tb["obs"], n, shared, True, decay)  # online: batch statistics
     u = (L.transpose(-1, -2) @ (tb["action"] - mu).unsqueeze(-1)).squeeze(-1)

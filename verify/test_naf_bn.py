@@ -87,8 +87,15 @@ def test_bn_layers_hidden_one_fewer_batch_norm_and_v_level_not_pinned():
     """"all" normalizes the output layer's input, so in train mode mean_batch V = b_out + w_out . offset for every
     batch; "hidden" has one batch norm fewer per network (the output layer's input), computes the numpy forward
     with batch norm on the state input and the first hidden layer only, and its V's batch mean moves with the batch."""
-    full, hidden = _agent(), _agent(bn_layers="hidden")
+    full, hidden, rllab = _agent(), _agent(bn_layers="hidden"), _agent(bn_layers="rllab")
     assert full.n_bn == 3 and hidden.n_bn == 2
+    # rllab++'s NAFMLPQFunction: no batch norm on V's and L's output-layer inputs, one on mu's
+    assert {n: rllab.bn_count(n) for n in ("v", "l", "mu")} == {"v": 2, "l": 2, "mu": 3}
+    ref = jax.eval_shape(rllab.init, jax.random.PRNGKey(0))
+    assert {n: len(ref.params[n]["bn"]) for n in ("v", "l", "mu")} == {"v": 2, "l": 2, "mu": 3}
+    diag = _agent(bn_layers="rllab", bn_diagnostics=True)
+    _, m = jax.jit(diag.update)(_state(diag), _batch(16, 4, 2, seed=1))
+    assert set(m) == set(diag.metric_names) and "bn_logvar_mu2" in m and "bn_logvar_v2" not in m
     for agent in (full, hidden):
         ref = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
         for name in ("v", "mu", "l"):
@@ -119,7 +126,7 @@ def test_bn_target_mode_by_hand(mode):
     [s; s'] too (the loss's V on the s rows, running statistics moved towards the 2B rows' statistics)."""
     gamma, decay = 0.9, 0.9
     agent = _agent(gamma=gamma, bn_decay=decay, bn_target_mode=mode)
-    evaluator = _agent(gamma=gamma, bn_decay=decay)
+    evaluator = _agent(gamma=gamma, bn_decay=decay, bn_target_mode="eval")
     st = _state(agent)
     b = _batch(16, 4, 2, seed=5)
     b["next_obs"] = _f32(0.5 * np.asarray(b["next_obs"]) + 0.8)  # s' rows distributed unlike s rows
@@ -144,7 +151,7 @@ def test_bn_target_mode_by_hand(mode):
 
 
 def test_bn_options_need_batch_norm_and_known_values():
-    for kw in ({"bn_layers": "hidden"}, {"bn_target_mode": "train"}, {"bn_target_mode": "joint"}):
+    for kw in ({"bn_layers": "hidden"}, {"bn_layers": "rllab"}, {"bn_target_mode": "eval"}, {"bn_target_mode": "joint"}):
         with pytest.raises(ConfigError, match=list(kw)[0]):
             NAFConfig(**kw)
         NAFConfig(batch_norm=True, **kw)
@@ -152,8 +159,10 @@ def test_bn_options_need_batch_norm_and_known_values():
         NAFConfig(batch_norm=True, bn_target_mode="batch")
     with pytest.raises(ConfigError, match="bn_layers"):
         NAFConfig(batch_norm=True, bn_layers="none")
+    with pytest.raises(ConfigError, match="shared_torso"):
+        NAFConfig(batch_norm=True, bn_layers="rllab", shared_torso=True)
     c = NAFConfig()
-    assert (c.bn_layers, c.bn_target_mode, c.bn_diagnostics) == ("all", "eval", False)
+    assert (c.bn_layers, c.bn_target_mode, c.bn_diagnostics) == ("all", "train", False)  # issue 17's default
     assert NAF(c, 4, 2).metric_names == ("loss", "q_mean", "v_mean", "log_l_diag_max")
 
 
@@ -161,10 +170,11 @@ def test_bn_options_need_batch_norm_and_known_values():
 def test_bn_diagnostics_by_hand_and_neutral():
     """bn_target_gap, bn_mode_gap and one layer's log variance ratio and mean shift against numpy; the metrics are
     exactly metric_names; with the diagnostics on, 5 scanned updates leave a state bitwise equal to without."""
-    agent, plain = _agent(bn_diagnostics=True), _agent()
+    agent, plain = _agent(bn_diagnostics=True, bn_target_mode="eval"), _agent(bn_target_mode="eval")
     st = _state(agent)
     b = _batch(16, 4, 2, seed=5)
     _, m = jax.jit(agent.update)(st, b)
+    _, m_train = jax.jit(_agent(bn_diagnostics=True).update)(st, b)  # the default target mode, "train"
     assert set(m) == set(agent.metric_names) and len(agent.metric_names) == 4 + 2 + 4 * 3 + 2 * 3
     s, s2 = np.asarray(b["obs"], np.float64), np.asarray(b["next_obs"], np.float64)
     v_tgt_eval = _np_net(st.target["v"], s2, st.target_stats["v"])[:, 0]
@@ -172,6 +182,8 @@ def test_bn_diagnostics_by_hand_and_neutral():
     v_online_train = _np_net(st.params["v"], s2)[:, 0]
     assert float(m["bn_target_gap"]) == pytest.approx(v_tgt_eval.mean() - v_online_train.mean(), abs=1e-5)
     assert float(m["bn_mode_gap"]) == pytest.approx(v_tgt_eval.mean() - v_tgt_train.mean(), abs=1e-5)
+    assert float(m_train["bn_target_gap"]) == pytest.approx(v_tgt_train.mean() - v_online_train.mean(), abs=1e-5)
+    assert float(m_train["bn_mode_gap"]) == pytest.approx(float(m["bn_mode_gap"]), abs=1e-6)
     rs = {k: np.asarray(st.stats["mu"][0][k], np.float64) for k in ("mean", "var")}
     assert float(m["bn_logvar_mu0"]) == pytest.approx(np.mean(np.log((s.var(0) + BN_EPS) / (rs["var"] + BN_EPS))), abs=1e-5)
     ts = {k: np.asarray(st.target_stats["v"][0][k], np.float64) for k in ("mean", "var")}

@@ -133,10 +133,14 @@ def _alg2_presets(task: str, *, label: str, model: str) -> dict:
     return {"naf": mb_agent_config(), "mb": mb_config(label, base_task(task)[0], model=model), "loop": LoopConfig()}
 
 
-# Issue 17's candidate batch-norm fixes: batch norm on hidden-layer inputs only, V'(s') with batch statistics (of s'
-# alone, or of one forward over [s; s']), mixed real/imagined minibatches (10:1).
-BN_FIXES = {"bnhidden": {"naf": {"bn_layers": "hidden"}}, "bntrain": {"naf": {"bn_target_mode": "train"}},
-            "bnjoint": {"naf": {"bn_target_mode": "joint"}}, "mix": {"mb": {"mix_minibatches": True}}}
+# Issue 17's batch-norm readings, each relative to the reading before the issue (batch norm on every layer's input,
+# V'(s') in eval mode): "bneval" that reading itself (bn_target_mode "train" is the default since issue 17);
+# batch norm on hidden-layer inputs only; V'(s') with batch statistics (of s' alone, or of one forward over [s; s']);
+# the author's rllab++ code (its placement, eval-mode targets); mixed real/imagined minibatches (10:1).
+_EVAL = {"bn_target_mode": "eval"}
+BN_FIXES = {"bneval": {"naf": _EVAL}, "bnhidden": {"naf": {"bn_layers": "hidden", **_EVAL}},
+            "bntrain": {"naf": {"bn_target_mode": "train"}}, "bnjoint": {"naf": {"bn_target_mode": "joint"}},
+            "bnrllab": {"naf": {"bn_layers": "rllab", **_EVAL}}, "mix": {"mb": {"mix_minibatches": True}}}
 
 
 def _algorithm_2() -> dict[str, Method]:
@@ -353,10 +357,11 @@ _FIG_3_4_GRIDS = {
                   exclude=(("gripper_single", "ilqg_0.5-true"), ("gripper_single", "imr_ilqg_0.5-true"))),
 }
 # Issue 17 item 1: plain batch-normed NAF (Algorithm 2's "naf" cell of fig_3_4: 3.3.2's fixed batch norm, the
-# model-based hyperparameters, no model) with each candidate fix, the batch-norm diagnostics logged in every run.
+# model-based hyperparameters, no model) under each batch-norm reading of BN_FIXES ("naf-bneval": the reading before
+# the issue, the cell named "naf" in session 6's runs), the batch-norm diagnostics logged in every run.
 # Local: fig_3_4's 200 episodes of the single-target reacher (30,000 steps, 150,000 updates; the unfixed runs'
 # q_mean turned positive at 57k-90k updates).
-BN_FIX_METHODS = ("naf", "naf-bnhidden", "naf-bntrain", "naf-bnjoint")
+BN_FIX_METHODS = ("naf-bneval", "naf-bnhidden", "naf-bntrain", "naf-bnjoint", "naf-bnrllab")
 _DIAG_BN = {"naf.bn_diagnostics": True}
 _DIAG_BN_GRIDS = {
     "smoke": Grid(("reacher_single",), BN_FIX_METHODS, (0,), overrides={**_MB_SMOKE, **_DIAG_BN}),

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from common.config import ConfigError, hp, replace, validate
 from common.noise import KINDS
 
-BN_LAYERS = ("all", "hidden")  # NAFConfig.bn_layers
+BN_LAYERS = ("all", "hidden", "rllab")  # NAFConfig.bn_layers
 BN_TARGET_MODES = ("eval", "train", "joint")  # NAFConfig.bn_target_mode
 
 
@@ -36,19 +36,24 @@ class NAFConfig:
     batch_norm: bool = False  # 3.3.1: swept on/off (Algorithm 1 has none: off by default); placement ours, README
     bn_decay: float = hp(0.99, lo=0.0, hi=1.0, lo_open=True)  # ours: running-statistics decay per update (thesis silent)
     # Which layer inputs batch norm normalizes (batch_norm only; the thesis says nowhere). "all": the input of every
-    # layer, the linear output layer's included (rllab++ "optional batch norm before each layer", REFERENCE.md).
-    # "hidden": the state input and the hidden layers' inputs, not the output layer's, so a train-mode V's batch mean
-    # is not pinned to b_out + w_out . offset. Reading: the DDPG paper (supp. 7) normalizes "the state input and all
-    # layers of the mu network and all layers of the Q network prior to the action input", so its Q's output layer
-    # takes an unnormalized input; V, L and mu are all parts of NAF's Q, read the same way. Issue 17.
+    # layer, the linear output layer's included (ours until issue 17). "hidden": the state input and the hidden
+    # layers' inputs, not the output layer's, so a train-mode V's batch mean is not pinned to b_out + w_out . offset.
+    # Reading: the DDPG paper (supp. 7) normalizes "the state input and all layers of the mu network and all layers of
+    # the Q network prior to the action input"; V, L and mu are all parts of NAF's Q. "rllab": the author's rllab++
+    # NAFMLPQFunction (sandbox/rocky/tf/q_functions/naf_mlp_q_function.py): batch norm before every hidden layer of
+    # the V, L and mu branches and before mu's output layer, none before V's and L's output layers. Issue 17.
     bn_layers: str = hp("all", choices=BN_LAYERS)
-    # Batch-norm mode of the bootstrap V'(s') (batch_norm only; thesis and rllab++ silent, README). "eval": running
-    # statistics (target_stats), as acting and evaluation. "train": the target network on the s' minibatch with that
-    # minibatch's statistics (target_stats neither read nor updated by it). "joint": the online network's loss
-    # forward and the target network's forward both run on [s; s'] (2 x batch_size rows) in train mode, so Q(s, a)
-    # and V'(s') are normalized over the same rows, each network with its own weights (the online running statistics
-    # then move towards the joint batch's). Ours (issue 17); see NAF.bootstrap_value.
-    bn_target_mode: str = hp("eval", choices=BN_TARGET_MODES)
+    # Batch-norm mode of the bootstrap V'(s') (batch_norm only; the thesis is silent). "train" (default): the target
+    # network on the s' minibatch with that minibatch's statistics (target_stats neither read nor updated by it). The
+    # DDPG paper (3): batch norm "maintains a running average of the mean and variance to use for normalization during
+    # testing (in our case, during exploration or evaluation)", so a forward made in training, the target's included,
+    # uses the minibatch's statistics. "eval": running statistics (target_stats), as acting and evaluation; rllab++'s
+    # DDPG computes its targets so (target_qf.get_qval, compiled with deterministic=True), and with it plain
+    # batch-normed NAF diverged in every seed of issue 17's diag_bn (RESULTS.md); the default until issue 17.
+    # "joint": the online network's loss forward and the target network's forward both run on [s; s'] (2 x batch_size
+    # rows) in train mode, so Q(s, a) and V'(s') are normalized over the same rows, each network with its own weights
+    # (the online running statistics then move towards the joint batch's). See NAF.bootstrap_value.
+    bn_target_mode: str = hp("train", choices=BN_TARGET_MODES)
     # Extra update metrics (NAF.metric_names): bn_target_gap, bn_mode_gap, per-layer batch/running variance log-ratios
     # and mean shifts. Diagnostics only: off by default so default runs' metrics.csv keep their columns. Ours (issue 17).
     bn_diagnostics: bool = False
@@ -68,6 +73,9 @@ class NAFConfig:
 
     def __post_init__(self):
         validate(self)
+        if self.bn_layers == "rllab" and self.shared_torso:
+            raise ConfigError("NAFConfig.bn_layers = 'rllab' places batch norm per branch (V, L, mu); it needs "
+                              "shared_torso = False")
         for name in ("bn_layers", "bn_target_mode"):
             default = type(self).__dataclass_fields__[name].default
             if getattr(self, name) != default and not self.batch_norm:

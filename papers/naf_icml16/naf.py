@@ -22,11 +22,13 @@ the Boltzmann policy of Eq. 3.4, ``N(0, c P(s)^-1)``, with an adaptive scale ``c
 Networks (3.3): "two layers of 200 ReLU to produce each of the output parameters ... the value
 function V, the advantage matrix L, and the mean mu": by default three separate 2x200 networks;
 ``shared_torso`` is the option of one 2x200 network with all outputs on its last layer.
-``batch_norm`` (swept on/off in 3.3.1; the thesis does not say where) normalizes the input of every
-layer of every network (as in the author's rllab++ code, REFERENCE.md); see the README for the
-train/test-mode choices. Issue 17's options, all off by default: ``bn_layers = "hidden"`` leaves the
-output layer's input unnormalized, ``bn_target_mode`` computes V'(s') with batch statistics ("train",
-"joint"; :meth:`NAF.bootstrap_value`), ``bn_diagnostics`` adds the metrics of :meth:`NAF.bn_diagnostics`.
+``batch_norm`` (swept on/off in 3.3.1; the thesis does not say where) normalizes by default the input of every
+layer of every network; see the README for the train/test-mode choices. Issue 17's options:
+``bn_layers = "hidden"`` leaves the output layers' inputs unnormalized, ``"rllab"`` is the placement of the
+author's rllab++ NAF Q-function (no batch norm on V's and L's output-layer inputs, one on mu's);
+``bn_target_mode`` is the batch-norm mode of the bootstrap V'(s') (:meth:`NAF.bootstrap_value`): by default
+"train", the minibatch's statistics (issue 17: the eval-mode target, rllab++'s, diverged); ``bn_diagnostics``
+adds the metrics of :meth:`NAF.bn_diagnostics`.
 """
 
 from __future__ import annotations
@@ -97,17 +99,23 @@ class NAF:
             return self.base_metrics
         v = "vml" if self.cfg.shared_torso else "v"
         nets = (*self._heads(), f"{v}_tgt")
-        layers = range(self.n_bn)
+        count = lambda n: self.bn_count(n.removesuffix("_tgt"))  # noqa: E731
         return (*self.base_metrics, "bn_target_gap", "bn_mode_gap",
-                *(f"bn_logvar_{n}{i}" for n in nets for i in layers),
-                *(f"bn_shift_{n}{i}" for n in (v, f"{v}_tgt") for i in layers))
+                *(f"bn_logvar_{n}{i}" for n in nets for i in range(count(n))),
+                *(f"bn_shift_{n}{i}" for n in (v, f"{v}_tgt") for i in range(count(n))))
+
+    def bn_count(self, net: str) -> int:
+        """Batch norms of network ``net`` (``v``, ``mu``, ``l`` or ``vml``): every layer's input ("all"), all but the
+        output layer's ("hidden"), or "rllab": all for mu, all but the output layer's for V and L."""
+        if not self.cfg.batch_norm:
+            return 0
+        full = self.cfg.bn_layers == "all" or (self.cfg.bn_layers == "rllab" and net == "mu")
+        return len(self.cfg.hidden) + (1 if full else 0)
 
     @property
     def n_bn(self) -> int:
-        """Batch norms per network: every layer's input ("all"), or all but the output layer's ("hidden")."""
-        if not self.cfg.batch_norm:
-            return 0
-        return len(self.cfg.hidden) + (1 if self.cfg.bn_layers == "all" else 0)
+        """Batch norms per network, where every network has the same number ("all", "hidden"); V's for "rllab"."""
+        return self.bn_count("vml" if self.cfg.shared_torso else "v")
 
     @property
     def n_l(self) -> int:
@@ -125,8 +133,8 @@ class NAF:
         params, stats = {}, {}
         for k, (name, out) in zip(jax.random.split(knet, len(self._heads())), self._heads().items(), strict=True):
             layers = mlp_init(k, self.obs_dim, c.hidden, out, final_init=c.final_init)
-            # the inputs of the first n_bn layers: every layer's ("all") or all but the output layer's ("hidden")
-            bn, stats[name] = bn_init([layer["w"].shape[0] for layer in layers][:self.n_bn])
+            # the inputs of the network's first bn_count layers: every layer's, or all but the output layer's
+            bn, stats[name] = bn_init([layer["w"].shape[0] for layer in layers][:self.bn_count(name)])
             params[name] = {"layers": layers, "bn": bn}
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)  # noqa: E731  (no aliasing: the loop donates buffers)
         return NAFState(params, copy(params), stats, copy(stats), self._opt().init(params),
@@ -220,9 +228,9 @@ class NAF:
     def bootstrap_value(self, target, target_stats, batch) -> jax.Array:
         """V'(s') of the target network, in the batch-norm mode ``bn_target_mode`` (the same in all without BN).
 
-        "eval" (default): running statistics ``target_stats`` (the Polyak averages of the online running
-        statistics). "train": the s' minibatch's own statistics through the target network's layers;
-        ``target_stats`` is neither read nor updated. "joint": the target network in train mode on [s; s'], the
+        "train" (default): the s' minibatch's own statistics through the target network's layers;
+        ``target_stats`` is neither read nor updated. "eval": running statistics ``target_stats`` (the Polyak
+        averages of the online running statistics), as rllab++'s DDPG computes its targets. "joint": the target network in train mode on [s; s'], the
         s' rows; the statistics are those of the same 2B rows the loss's online forward normalizes over (each
         network's own activations; at the state input they are the same numbers).
         """
