@@ -230,9 +230,9 @@ class NAF:
 
         "train" (default): the s' minibatch's own statistics through the target network's layers;
         ``target_stats`` is neither read nor updated. "eval": running statistics ``target_stats`` (the Polyak
-        averages of the online running statistics), as rllab++'s DDPG computes its targets. "joint": the target network in train mode on [s; s'], the
-        s' rows; the statistics are those of the same 2B rows the loss's online forward normalizes over (each
-        network's own activations; at the state input they are the same numbers).
+        averages of the online running statistics), as rllab++'s DDPG computes its targets. "joint": the target
+        network in train mode on [s; s'], the s' rows; the statistics are those of the same 2B rows the loss's online
+        forward normalizes over (each network's own activations; at the state input they are the same numbers).
         """
         mode = self.cfg.bn_target_mode
         if mode == "joint":
