@@ -165,7 +165,14 @@ def test_algorithm_2_and_async_grids():
     eps = {c.method: c.overrides_dict["loop.total_steps"] // 100 for c in local}
     assert eps == {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60, "naf-bn0": 200,
                    "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60, "ilqg_0.5-true-bn0": 100,
-                   "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60} and len(local) == 55  # 11 methods x 5 seeds
+                   "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60, "imr-tvlg-gmm": 60, "imr-tvlg-pool20": 60,
+                   "imr-tvlg-l5": 60, "imr-tvlg-gmm-l5": 60, "imr-tvlg-pool20-l5": 60} and len(local) == 80  # 16 x 5
+    # issue 17 item 2: the three TVLG fits at l = 10 and l = 5, batch norm on (its target mode fixed)
+    fits = {m: EXPERIMENTS["fig_3_4"].methods[m].configs("reacher_single")["mb"] for m in eps if m.startswith("imr-tvlg")}
+    assert {m: (f.rollout_length, f.tvlg.prior, f.tvlg.pool_episodes) for m, f in fits.items() if "bn0" not in m
+            and "off20" not in m} == {"imr-tvlg": (10, "none", 0), "imr-tvlg-gmm": (10, "gmm", 0),
+                                      "imr-tvlg-pool20": (10, "none", 20), "imr-tvlg-l5": (5, "none", 0),
+                                      "imr-tvlg-gmm-l5": (5, "gmm", 0), "imr-tvlg-pool20-l5": (5, "none", 20)}
     f34 = EXPERIMENTS["fig_3_4"].cells("paper")
     assert ("gripper_single", "imr-tvlg") in {(c.task, c.method) for c in f34}
     assert ("gripper_single", "ilqg_0.5-true") not in {(c.task, c.method) for c in f34}

@@ -168,6 +168,9 @@ def _algorithm_2() -> dict[str, Method]:
     for name, base, changes in (("imr-tvlg-off20", "imr-tvlg", {"mb": {"imagination_off_episode": 20}}),
                                 ("imr-tvlg-gmm", "imr-tvlg", gmm), ("imr-tvlg-gmm-bn0", "imr-tvlg-bn0", gmm),
                                 ("imr-tvlg-pool20", "imr-tvlg", {"mb": {"tvlg": TVLGConfig(pool_episodes=20)}}),
+                                # issue 17 item 2: each TVLG fit also at l = 5 (Fig. 3.4's gripper length)
+                                *((f"{b}-l5", b, {"mb": {"rollout_length": 5}})
+                                  for b in ("imr-tvlg", "imr-tvlg-gmm", "imr-tvlg-pool20")),
                                 *((f"{b}-{f}", b, c) for b in ("naf_mb-true", "imr-true", "imr-tvlg")
                                   for f, c in BN_FIXES.items() if f != "mix" or b != "naf_mb-true")):
         out[name] = out[base].variant(name, f"{out[base].doc}, {name[len(base) + 1:]}", **changes)
@@ -343,7 +346,10 @@ def _episodes(task: str, n: int) -> dict:
 # prior-free fit's one-step error came out at 2-5x "no change".
 _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60,
                            "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60,
-                           "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60}
+                           "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60,
+                           # issue 17 item 2 (batch norm on, its default fixed): the three TVLG fits at l = 10 and 5
+                           "imr-tvlg-gmm": 60, "imr-tvlg-pool20": 60,
+                           "imr-tvlg-l5": 60, "imr-tvlg-gmm-l5": 60, "imr-tvlg-pool20-l5": 60}
 _FIG_3_4_GRIDS = {
     "smoke": Grid(("reacher_single",), ("naf", "imr-true", "imr-tvlg"), (0,), overrides=_MB_SMOKE),
     "local": Grid(("reacher_single",), tuple(_FIG_3_4_LOCAL_EPISODES), LOCAL_SEEDS,
