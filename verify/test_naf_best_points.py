@@ -74,3 +74,18 @@ def test_table_3_2_best_runs_each_domains_chosen_points_only():
     assert numbers[("reacher", "ddpg-bn0-lr0.001-noise0.3")] == experiments.TABLE_3_2_NUMBERS[("reacher", "ddpg")]
     with pytest.raises(ConfigError, match="not methods of ALGORITHM_1"):
         experiments.table_3_2_best_grids({"peg": {"naf": "naf-bn2"}})
+
+
+def test_a_damaged_best_points_file_is_a_clear_error(tmp_path, monkeypatch):
+    bad = tmp_path / "screen_3_2_best.json"
+    bad.write_text("{not json")
+    monkeypatch.setattr(experiments, "BEST_POINTS_FILE", bad)
+    with pytest.raises(ConfigError, match="not a best_points file .* rewrite it"):
+        experiments._table_3_2_best()
+    monkeypatch.setattr(experiments, "BEST_POINTS_FILE", tmp_path / "absent.json")
+    assert experiments._table_3_2_best() == ()  # before the screening: no table_3_2_best
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"best": {"peg": {"naf": "naf-bn1-lr0.001-noise0.1", "ddpg": "ddpg-bn0-lr0.001-noise0.3"}}}))
+    monkeypatch.setattr(experiments, "BEST_POINTS_FILE", good)
+    (e,) = experiments._table_3_2_best()
+    assert e.name == "table_3_2_best" and len(e.cells("local")) == 10

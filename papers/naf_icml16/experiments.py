@@ -429,7 +429,11 @@ def _table_3_2_best() -> tuple[Experiment, ...]:
     """table_3_2_best, once the screening's choice (:data:`BEST_POINTS_FILE`) is committed; before it, none."""
     if not BEST_POINTS_FILE.exists():
         return ()
-    best = json.loads(BEST_POINTS_FILE.read_text())["best"]
+    try:
+        best = json.loads(BEST_POINTS_FILE.read_text())["best"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{BEST_POINTS_FILE}: not a best_points file ({type(e).__name__}: {e}); rewrite it with "
+                          "python -m papers.naf_icml16.best_points SCREEN_CSV --out FILE") from e
     return (_experiment("table_3_2_best", table_3_2_best_grids(best), "Table 3.2", "Table 3.2 at each domain's best "
                         "point of the screen_3_2 sweep (issue 17)", paper_numbers=table_3_2_best_numbers(best)),)
 
