@@ -450,8 +450,9 @@ EXPERIMENTS = {e.name: e for e in (
     *_table_3_2_best(),
     _experiment("fig_3_4", _FIG_3_4_GRIDS, "Fig. 3.4", "Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF "
                 "vs iLQG mixing vs imagination rollouts (true, TVLG, NN models)", **_ALG2),
-    _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "Issue 17: plain batch-normed NAF (Algorithm 2, no model) with "
-                "the candidate batch-norm fixes (hidden-layer BN, V'(s') in train / joint mode), BN diagnostics logged",
+    _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "Issue 17: plain batch-normed NAF (Algorithm 2, no model) under "
+                "each batch-norm reading (V'(s') in eval / train / joint mode, hidden-layer BN, rllab++'s placement), "
+                "BN diagnostics logged",
                 **_ALG2),
     _experiment("fig_3_7", _FIG_3_7_GRIDS, "Fig. 3.7", "Fig. 3.7: asynchronous NAF with 1, 2, 4 collector processes on "
                 "the 7-DoF reacher (python -m papers.naf_icml16.async_naf plots it)", run="async_naf:run_cell",
