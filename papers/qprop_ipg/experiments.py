@@ -87,8 +87,9 @@ def _ddpg_loop(budget: dict) -> dict:
 
 
 # issue 18: the shared off-policy loop runs DDPG at ~190 env steps/s on the 2-core VM (make bench), about 45 min
-# per 500,000-step run, so at the local budget Fig. 4.1b's DDPG cells run the first 100,000 env steps only (about
-# 9 min a run; a cut stated beside its curve in RESULTS.md). The paper budget runs all 10M.
+# per 500,000-step run, so at the local budget Fig. 4.1b's DDPG cells run the first 100,000 env steps only (a cut
+# stated beside its curve in RESULTS.md; measured on Ant, 2.5-7 min a run, so 500,000 would take 13-35 min). The
+# paper budget runs all 10M.
 LOCAL_DDPG = {"loop.total_steps": 100_000, "loop.eval_every": 10_000, "loop.checkpoint_every": 25_000}
 _SMOKE_DDPG = {"ddpg": {"loop.total_steps": 1500, "loop.learning_starts": 500, "loop.eval_every": 500,
                         "loop.eval_episodes": 1, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}}
