@@ -54,8 +54,9 @@ def test_choice_is_the_highest_best_return_then_fewest_episodes(tmp_path):
 
 
 def test_bad_screening_input_is_refused(tmp_path, capsys):
-    with pytest.raises(best_points.BestPointsError, match="not a 3.3.1 sweep point"):
-        best_points.best_points(_csv(tmp_path / "a.csv", {("peg", "naf"): (-1.0, 10)}))
+    for bad in ("naf", "naf-bneval", "naf-bn1-lr0.01-noise0.2"):  # a name that merely looks like a point is refused too
+        with pytest.raises(best_points.BestPointsError, match="not a 3.3.1 sweep point"):
+            best_points.best_points(_csv(tmp_path / "a.csv", {("peg", bad): (-1.0, 10)}))
     assert best_points.main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x.json")]) == 2
     assert "missing.csv" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
 

@@ -88,7 +88,7 @@ def test_bn_layers_hidden_one_fewer_batch_norm_and_v_level_not_pinned():
     batch; "hidden" has one batch norm fewer per network (the output layer's input), computes the numpy forward
     with batch norm on the state input and the first hidden layer only, and its V's batch mean moves with the batch."""
     full, hidden, rllab = _agent(), _agent(bn_layers="hidden"), _agent(bn_layers="rllab")
-    assert full.n_bn == 3 and hidden.n_bn == 2
+    assert all(full.bn_count(n) == 3 and hidden.bn_count(n) == 2 for n in ("v", "mu", "l"))
     # rllab++'s NAFMLPQFunction: no batch norm on V's and L's output-layer inputs, one on mu's
     assert {n: rllab.bn_count(n) for n in ("v", "l", "mu")} == {"v": 2, "l": 2, "mu": 3}
     ref = jax.eval_shape(rllab.init, jax.random.PRNGKey(0))
@@ -99,8 +99,8 @@ def test_bn_layers_hidden_one_fewer_batch_norm_and_v_level_not_pinned():
     for agent in (full, hidden):
         ref = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
         for name in ("v", "mu", "l"):
-            assert len(ref.params[name]["bn"]) == len(ref.stats[name]) == agent.n_bn
-            assert [b["scale"].shape for b in ref.params[name]["bn"]] == [(4,), (16,), (16,)][:agent.n_bn]
+            assert len(ref.params[name]["bn"]) == len(ref.stats[name]) == agent.bn_count(name)
+            assert [b["scale"].shape for b in ref.params[name]["bn"]] == [(4,), (16,), (16,)][:agent.bn_count(name)]
     rng = np.random.default_rng(3)
     # differently shaped batches (the input batch norm removes a mere shift and scale): normal and cubed normal
     x1, x2 = rng.standard_normal((64, 4)), rng.standard_normal((64, 4)) ** 3

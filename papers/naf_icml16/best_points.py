@@ -24,8 +24,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from common.runs import atomic_write_text
-
-ALGORITHMS = ("naf", "ddpg")
+from papers.naf_icml16.experiments import SWEEP_METHODS
 
 
 class BestPointsError(ValueError):
@@ -33,10 +32,11 @@ class BestPointsError(ValueError):
 
 
 def _algorithm(method: str) -> str:
-    algo = method.split("-", 1)[0]
-    if algo not in ALGORITHMS or "-bn" not in method:
-        raise BestPointsError(f"method {method!r} is not a 3.3.1 sweep point (expected e.g. 'naf-bn1-lr0.001-noise0.3')")
-    return algo
+    """``naf`` or ``ddpg``: the algorithm of a 3.3.1 sweep point (:data:`experiments.SWEEP_METHODS`)."""
+    if method not in SWEEP_METHODS:
+        raise BestPointsError(f"method {method!r} is not a 3.3.1 sweep point (expected one of experiments.SWEEP_METHODS, "
+                              f"e.g. {SWEEP_METHODS[0]!r})")
+    return method.split("-", 1)[0]
 
 
 def scores(rows: Iterable[Mapping[str, str]]) -> dict[tuple[str, str], dict]:

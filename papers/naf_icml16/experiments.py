@@ -266,13 +266,13 @@ _FIG_3_3_GRIDS = {
 }
 
 
-_SWEEP = tuple(_point_name(a, *pt) for pt in hparams.sweep_points() for a in ("naf", "ddpg"))  # the 36 sweep points
+SWEEP_METHODS = tuple(_point_name(a, *pt) for pt in hparams.sweep_points() for a in ("naf", "ddpg"))  # the 36 points
 _SWEEP_GRIDS = {
-    "smoke": _grid("smoke", ("cartpole",), _SWEEP[:2], (0,)),
+    "smoke": _grid("smoke", ("cartpole",), SWEEP_METHODS[:2], (0,)),
     # one seed per point: a hyperparameter search that picks the sweep point, not a verdict (those come from
     # table_3_2's seeds at the chosen point)
-    "local": _grid("local", ("cartpole",), _SWEEP, (0,)),
-    "paper": _grid("paper", TASKS, _SWEEP, (0, 1, 2)),
+    "local": _grid("local", ("cartpole",), SWEEP_METHODS, (0,)),
+    "paper": _grid("paper", TASKS, SWEEP_METHODS, (0, 1, 2)),
 }
 
 # Issue 17 item 3: Table 3.2 beyond one sweep point. Screening (screen_3_2): the 3.3.1 sweep at two values of each

@@ -113,11 +113,6 @@ class NAF:
         return len(self.cfg.hidden) + (1 if full else 0)
 
     @property
-    def n_bn(self) -> int:
-        """Batch norms per network, where every network has the same number ("all", "hidden"); V's for "rllab"."""
-        return self.bn_count("vml" if self.cfg.shared_torso else "v")
-
-    @property
     def n_l(self) -> int:
         return self.act_dim * (self.act_dim + 1) // 2
 

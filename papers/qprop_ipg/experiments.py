@@ -131,8 +131,8 @@ def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[
     smoke_m = tuple(m for m in local_methods if m != "ddpg")[:2]
     skip = tuple((t, m) for t, keep in (local_only or {}).items() for m in local_methods if m not in keep)
     return {"smoke": grid(local_tasks[:1], smoke_m, (0,), SMOKE, _SMOKE_DDPG),
-            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(LOCAL_DDPG), skip),
-            "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(PAPER))}
+            "local": grid(local_tasks, local_methods, LOCAL_SEEDS, LOCAL, _ddpg_loop(_DDPG_BUDGETS["local"]), skip),
+            "paper": grid(tasks, methods, SEEDS, PAPER, _ddpg_loop(_DDPG_BUDGETS["paper"]))}
 
 
 # Table 4.2 (thesis), "maximum of average test rewards in the first 10000 episodes"; -v1 tasks.
