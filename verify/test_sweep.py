@@ -350,9 +350,24 @@ def _kill_and_check(main: subprocess.Popen, root: Path) -> None:
     while any(_alive(w) for w in workers) and time.time() - t0 < 30:
         time.sleep(0.05)
     assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
-    for p in pid_files:  # and their cells can be run again at once: the dead workers' locks are free
-        with runs.hold(p.parent):
-            pass
+    for p in pid_files:  # and their cells can be run again: the dead workers' locks are free
+        _hold_within(p.parent, 30.0)
+
+
+def _hold_within(run_dir: Path, seconds: float) -> None:
+    """Take and release ``run_dir``'s lock, waiting up to ``seconds`` for it. A killed multi-threaded worker
+    (a Ray worker has dozens of threads) shows as a zombie once its main thread has exited, while its other
+    threads, and so its open lock file, can still be tearing down on a loaded machine; the kernel frees the
+    lock when the last one ends. A lock still held after ``seconds`` fails the test (RunLockedError)."""
+    t0 = time.time()
+    while True:
+        try:
+            with runs.hold(run_dir):
+                return
+        except runs.RunLockedError:
+            if time.time() - t0 > seconds:
+                raise
+            time.sleep(0.1)
 
 
 def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
