@@ -828,10 +828,15 @@ def plot_curves(s: Summary, path: str | os.PathLike) -> None:
     ncols = min(3, max(1, len(tasks)))
     nrows = math.ceil(len(tasks) / ncols) if tasks else 1
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 3.6 * nrows), squeeze=False)
+    # one color per method that has a curve (the same in every panel); the rows without one (not run, merged
+    # summaries) take none, so more than 10 rows do not repeat a color among the curves drawn
+    drawn = [m for m in methods if any((t, m) in s.curves for t in tasks)]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    if len(drawn) > len(colors):
+        colors = [plt.get_cmap("tab20")(i) for i in range(20)]
     column = s.experiment.metric.column
     for ax, task in zip(axes.flat, tasks, strict=False):
-        for k, method in enumerate(methods):
+        for k, method in enumerate(drawn):
             if (task, method) not in s.curves:
                 continue
             x, y = s.curves[(task, method)]
@@ -850,7 +855,7 @@ def plot_curves(s: Summary, path: str | os.PathLike) -> None:
             ax.text(0.5, 0.5, "no finished runs", ha="center", va="center", transform=ax.transAxes)
     for ax in list(axes.flat)[len(tasks):]:
         ax.set_visible(False)
-    merged = "; merged tables: the curves of the runs that kept them (n)" if s.merged is not None else ""
+    merged = "\nmerged tables: the curves of the runs that kept them (n)" if s.merged is not None else ""
     fig.suptitle(f"{s.experiment.name} ({s.budget or 'budget not recorded'})\nseed mean, 95% bootstrap CI band{merged}",
                  fontsize="medium")
     fig.tight_layout()

@@ -337,3 +337,21 @@ def test_seeds_that_ran_different_configurations_are_flagged(tmp_path):
     assert flagged == ["cartpole/DDPG: the seeds ran different configurations: agent.bn_target_mode "
                        "(seed0 absent, seed1 'train', seed2 'eval')"]
     assert "different configurations" in report.to_markdown(s)
+
+
+def test_curves_of_many_rows_get_distinct_colors(tmp_path, monkeypatch):
+    """The plot colors the methods that have curves, not every row: a merged table with more than 10 rows
+    (not-run cells, summaries without curves) drew its 2nd and 12th rows in one color (Fig. 3.4, session 8)."""
+    exp = table32_experiment()
+    methods = [f"m{i}" for i in range(12)]
+    x, y = np.array([1.0, 2.0]), np.array([[0.0, 1.0], [0.5, 1.5]])
+    curves = {("cartpole", methods[i]): (x, y + i) for i in (1, 11)}
+    s = report.Summary(exp, "local", "", tuple(("cartpole", m) for m in methods), (), curves, (), ())
+    shown = {}
+
+    def keep(fig, path, **kw):
+        shown["colors"] = [line.get_color() for line in fig.axes[0].lines]
+
+    monkeypatch.setattr(report.runs, "save_png", keep)
+    report.plot_curves(s, tmp_path / "p.png")
+    assert len(shown["colors"]) == 2 and shown["colors"][0] != shown["colors"][1]
