@@ -310,10 +310,19 @@ sys.exit(sweep.main(["toy", "--budget", "smoke", "--workers", "2", "--runs-root"
 
 
 def _alive(pid: int) -> bool:
+    """Whether any thread of process ``pid`` is still running: a killed multi-threaded worker (a Ray worker has
+    dozens of threads) shows its leader as a zombie while its other threads, which hold its open files, are
+    still tearing down."""
+    def running(stat: Path) -> bool:
+        try:
+            return stat.read_text().split(") ")[1][0] != "Z"
+        except (OSError, IndexError):
+            return False
     try:
-        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
-    except (OSError, IndexError):
+        threads = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
         return False
+    return any(running(t / "stat") for t in threads)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's prctl")
@@ -355,10 +364,9 @@ def _kill_and_check(main: subprocess.Popen, root: Path) -> None:
 
 
 def _hold_within(run_dir: Path, seconds: float) -> None:
-    """Take and release ``run_dir``'s lock, waiting up to ``seconds`` for it. A killed multi-threaded worker
-    (a Ray worker has dozens of threads) shows as a zombie once its main thread has exited, while its other
-    threads, and so its open lock file, can still be tearing down on a loaded machine; the kernel frees the
-    lock when the last one ends. A lock still held after ``seconds`` fails the test (RunLockedError)."""
+    """Take and release ``run_dir``'s lock, waiting up to ``seconds`` for it (the kernel frees a killed worker's
+    lock when its last thread has closed its files, which :func:`_alive` waits for; the wait is a margin for a
+    loaded machine). A lock still held after ``seconds`` fails the test (RunLockedError)."""
     t0 = time.time()
     while True:
         try:
