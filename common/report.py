@@ -816,6 +816,11 @@ def to_curves_csv(s: Summary) -> str:
     return buf.getvalue()
 
 
+SHARED_LEGEND_AFTER = 8
+"""A plot with more methods than this draws one legend under its panels instead of one in each panel."""
+LEGEND_COLUMNS = 4
+
+
 def plot_curves(s: Summary, path: str | os.PathLike) -> None:
     """One panel per task, one line per method: seed mean and pointwise 95% bootstrap CI band."""
     import matplotlib
@@ -827,10 +832,15 @@ def plot_curves(s: Summary, path: str | os.PathLike) -> None:
     methods = list(dict.fromkeys(m for _, m in s.rows))
     ncols = min(3, max(1, len(tasks)))
     nrows = math.ceil(len(tasks) / ncols) if tasks else 1
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 3.6 * nrows), squeeze=False)
     # one color per method that has a curve (the same in every panel); the rows without one (not run, merged
     # summaries) take none, so more than 10 rows do not repeat a color among the curves drawn
     drawn = [m for m in methods if any((t, m) in s.curves for t in tasks)]
+    # more methods than SHARED_LEGEND_AFTER: one legend under the panels (a panel's own would cover its curves)
+    shared = len(drawn) > SHARED_LEGEND_AFTER
+    legend_rows = math.ceil(len(drawn) / LEGEND_COLUMNS) if shared else 0
+    legend_h = 0.25 * legend_rows + 0.2 if shared else 0.0  # inches
+    height = 3.6 * nrows + legend_h
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, height), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     if len(drawn) > len(colors):
         colors = [plt.get_cmap("tab20")(i) for i in range(20)]
@@ -849,16 +859,21 @@ def plot_curves(s: Summary, path: str | os.PathLike) -> None:
         ax.set_xlabel("environment steps")
         ax.set_ylabel(column)
         ax.grid(alpha=0.3)
-        if ax.lines:
+        if ax.lines and not shared:
             ax.legend(fontsize="small")
-        else:
+        elif not ax.lines:
             ax.text(0.5, 0.5, "no finished runs", ha="center", va="center", transform=ax.transAxes)
     for ax in list(axes.flat)[len(tasks):]:
         ax.set_visible(False)
     merged = "\nmerged tables: the curves of the runs that kept them (n)" if s.merged is not None else ""
     fig.suptitle(f"{s.experiment.name} ({s.budget or 'budget not recorded'})\nseed mean, 95% bootstrap CI band{merged}",
                  fontsize="medium")
-    fig.tight_layout()
+    if shared:
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], color=colors[k % len(colors)]) for k in range(len(drawn))]
+        fig.legend(handles, drawn, loc="lower center", ncol=LEGEND_COLUMNS, fontsize="small", frameon=False)
+    fig.tight_layout(rect=(0.0, legend_h / height, 1.0, 1.0))
     runs.save_png(fig, path, dpi=110)
     plt.close(fig)
 

@@ -355,3 +355,28 @@ def test_curves_of_many_rows_get_distinct_colors(tmp_path, monkeypatch):
     monkeypatch.setattr(report.runs, "save_png", keep)
     report.plot_curves(s, tmp_path / "p.png")
     assert len(shown["colors"]) == 2 and shown["colors"][0] != shown["colors"][1]
+
+
+def test_many_methods_share_one_legend_under_the_panels(tmp_path, monkeypatch):
+    """More than SHARED_LEGEND_AFTER methods with curves: one figure legend naming each once, under the panels,
+    and no panel legend (16 methods' legend covered screen_3_2's peg panel, session 9); few methods: a legend in
+    each panel and none under them."""
+    exp = table32_experiment()
+    x, y = np.array([1.0, 2.0]), np.array([[0.0, 1.0], [0.5, 1.5]])
+    shown = {}
+
+    def keep(fig, path, **kw):
+        shown["fig"] = [len(lg.get_texts()) for lg in fig.legends]
+        shown["axes"] = [ax.get_legend() is not None for ax in fig.axes if ax.get_visible()]
+        shown["bottom"] = min(ax.get_position().y0 for ax in fig.axes if ax.get_visible())
+
+    monkeypatch.setattr(report.runs, "save_png", keep)
+    for n, fig_legends, in_panels in ((report.SHARED_LEGEND_AFTER + 1, [report.SHARED_LEGEND_AFTER + 1], False),
+                                      (2, [], True)):
+        methods = [f"m{i}" for i in range(n)]
+        rows = tuple((t, m) for t in ("cartpole", "peg") for m in methods)
+        curves = {(t, m): (x, y + i) for i, (t, m) in enumerate(rows)}
+        report.plot_curves(report.Summary(exp, "local", "", rows, (), curves, (), ()), tmp_path / "p.png")
+        assert shown["fig"] == fig_legends and shown["axes"] == [in_panels, in_panels]
+        if fig_legends:  # the panels sit above the legend's rows
+            assert shown["bottom"] > 0.1
