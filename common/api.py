@@ -251,7 +251,10 @@ def policy_env(policy: Callable, task: str | None = None, seed: int = 0) -> gym.
 def evaluate(policy: Callable, task: str | None = None, episodes: int = 10,
              seed: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """``(returns, final distances)`` of ``episodes`` episodes of ``policy`` in :func:`policy_env`'s env, episode ``i``
-    reset with seed ``seed + i`` (common.loop.evaluate); final distances to the goal for goal tasks, else None."""
+    reset with seed ``seed + i`` (common.loop.evaluate); final distances to the goal for goal tasks, else None.
+    ``episodes`` is a whole number >= 1 (a :class:`ValueError` otherwise: no result is not a result)."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
+        raise ValueError(f"episodes={episodes!r}: the number of test episodes must be a whole number >= 1")
     env = policy_env(policy, task, seed)
     try:
         return _evaluate(env, lambda _, obs: policy(obs), None, episodes, seed, lambda a: a, lambda obs: obs)

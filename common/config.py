@@ -16,6 +16,8 @@ import typing
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """A hyperparameter has the wrong type or is outside its allowed range."""
@@ -131,10 +133,22 @@ def check_experiment_flags(argv: Sequence[str], grids: str, accepted: Sequence[s
                           + ", ".join(f"--{a}" for a in accepted))
 
 
+# A run's PRNG keys are jax.random.PRNGKey(seed) and PRNGKey(seed + 1), which keep 32 bits: a larger seed would
+# silently share its network initialization and exploration with a smaller one (or overflow).
+MAX_SEED = 2**32 - 2
+
+
+def seed_error(seed) -> str | None:
+    """Why ``seed`` is not a run seed (a whole number from 0 to :data:`MAX_SEED`), or None."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed <= MAX_SEED:
+        return f"seed {seed!r}: a seed must be a whole number from 0 to {MAX_SEED:,} (it seeds 32-bit random keys)"
+    return None
+
+
 def check_seed(seed: int) -> None:
-    """A run's seed (its folder ``seed<k>``, the PRNG keys) is a whole number >= 0."""
-    if seed < 0:
-        raise ConfigError(f"--seed {seed}: a seed must be a whole number >= 0")
+    """A run's seed (its folder ``seed<k>``, the PRNG keys) is a whole number from 0 to :data:`MAX_SEED`."""
+    if (why := seed_error(seed)) is not None:
+        raise ConfigError(f"--{why}")
 
 
 def check_replay_capacity(capacity: int, batch_size: int, batch_flag: str) -> None:

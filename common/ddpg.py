@@ -43,7 +43,7 @@ from common.nets import bn_init, mlp_bn_apply, mlp_flops, mlp_init, soft_update
 from common.noise import KINDS, NoiseState, noise_init, noise_reset, noise_step
 from common.replay import replay_sample
 
-ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jnp.tanh}
+ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jnp.tanh, "softplus": jax.nn.softplus}
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,8 @@ class DDPGConfig:
     actor_hidden: tuple[int, ...] = hp((400, 300), lo=1)  # supp. 7: 400 and 300 units
     critic_hidden: tuple[int, ...] = hp((400, 300), lo=1)  # supp. 7: 400 and 300 units
     actor_activation: str = hp("relu", choices=tuple(ACTIVATIONS))  # supp. 7: ReLU hidden, tanh output
+    # Hidden units of Q (supp. 7: ReLU). The authors' TDM critics used softplus (papers/tdm_iclr18/AUTHORS_CODE.md).
+    critic_activation: str = hp("relu", choices=tuple(ACTIVATIONS))
     critic_action_layer: int = hp(1, lo=0)  # supp. 7: actions join Q at the 2nd hidden layer (index 1)
     final_init: float | None = hp(3e-3, lo=0.0, lo_open=True)  # supp. 7: final layers U[-3e-3, 3e-3]; None: fan-in rule
     actor_lr: float = hp(1e-4, lo=0.0, hi=1.0, lo_open=True)  # supp. 7: Adam 1e-4 for the actor
@@ -159,7 +161,7 @@ def q_bn(cfg: DDPGConfig, critic, stats, obs, action, train: bool):
     """``(Q(s, a), new running stats)``; ``train``: batch statistics."""
     bn = [layer["bn"] for layer in critic if "bn" in layer]
     q, new = mlp_bn_apply(critic, obs, bn, stats, train=train, decay=cfg.bn_decay, extra=action,
-                          extra_at=cfg.critic_action_layer)
+                          extra_at=cfg.critic_action_layer, activation=ACTIVATIONS[cfg.critic_activation])
     return q[..., 0], new
 
 

@@ -44,6 +44,10 @@ class RunExistsError(runs.RunError):
     """A run folder already holds a run and ``resume`` was not asked for (or its config differs)."""
 
 
+class NoRunToResumeError(RunExistsError):
+    """``resume`` was asked for a folder that holds no run (a mistyped runs root would start one from scratch)."""
+
+
 def all_finite(tree: Any) -> bool:
     """Whether every floating-point leaf of ``tree`` is finite (a host-side check, before a checkpoint)."""
     return all(bool(np.all(np.isfinite(x))) for x in jax.tree_util.tree_leaves(jax.device_get(tree))
@@ -63,6 +67,13 @@ def say(name: str, msg: str) -> None:
     print(f"[{name}] {msg}" if name else msg, file=sys.stderr, flush=True)
 
 
+def check_resume(run_dir: str | Path, resume: bool) -> None:
+    """``resume`` asks to continue a run: ``run_dir`` must hold one (config.json); else :class:`NoRunToResumeError`."""
+    if resume and not (Path(run_dir) / "config.json").exists():
+        raise NoRunToResumeError(f"{run_dir} holds no run to resume (no config.json there): check --runs-root, or "
+                                 "leave out --resume to start one")
+
+
 def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> dict | None:
     """Start or continue the run in ``run_dir``: the last metrics row if it is already done, else
     ``None`` after writing config.json (``record``; a resumed run must have the same one), meta.json
@@ -70,6 +81,7 @@ def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> di
     run_dir = Path(run_dir)
     record = runs.read_json_text(runs.json_text(record))
     status = runs.read_status(run_dir)
+    check_resume(run_dir, resume)
     if (run_dir / "config.json").exists():
         if not resume:
             raise RunExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose another folder")

@@ -753,7 +753,7 @@ def per_run_markdown(s: Summary) -> list[str]:
                          + (f" (n = {len(vals)})" if len(vals) < len(rows) else ""))
         lines.append("| " + " | ".join(cells) + " |")
     if any(r.get("eval_episodes") is not None and r["eval_episodes"] < 10 for r in s.per_seed):
-        lines += ["", "Some evaluations average fewer than 10 test episodes (issue 15 asks for at least 10)."]
+        lines += ["", "Some evaluations average fewer than 10 test episodes (10 or more are what a verdict should rest on)."]
     return lines
 
 
@@ -972,7 +972,7 @@ def _typed_seed_row(r: Mapping[str, str]) -> dict[str, Any]:
 
 
 def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
-                 command: str | None = None) -> ReportFiles:
+                 command: str | None = None, tasks: Sequence[str] | None = None) -> ReportFiles:
     """One report from the committed tables of runs made in several sessions, whose run folders are gone.
 
     Each source folder holds ``<name>.csv`` (and, where written, ``<name>_seeds.csv`` and
@@ -986,9 +986,11 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
     recorded curves (the plot's ``n`` says how many), and the markdown names every source, its
     seeds, and the machines and commits the sources' reports record. A metric taken on the
     seed-averaged curve (Table 4.2's) cannot combine seeds of different sources: each of its cells
-    must come whole from one source, whose summary it keeps as it is.
+    must come whole from one source, whose summary it keeps as it is. ``tasks``, where given, keeps only those
+    tasks' cells of the sources (a source may hold cells of a task the merged table leaves out).
     """
     m = experiment.metric
+    keep = (lambda task: task in tasks) if tasks else (lambda task: True)
     whole = m.kind not in MERGEABLE  # a curve metric: each cell comes whole from one source
     names, qnames = experiment.name, MERGEABLE.get(m.kind, (m.kind,))
     kept: dict[tuple[str, str], dict[str, dict[str, str]]] = {}  # whole cells: their source's summary rows
@@ -1016,6 +1018,8 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
             if int(r["n_seeds"] or 0) > 0:
                 by_cell.setdefault((r["task"], r["method"]), {})[r["quantity"]] = r
         for cell, qs in by_cell.items():
+            if not keep(cell[0]):
+                continue
             missing = [q for q in qnames if q not in qs]
             if missing:
                 raise ReportError(f"{summary_csv}: {cell[0]}/{cell[1]} has no {', '.join(missing)} row")
@@ -1056,6 +1060,8 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
             cells.setdefault(cell, []).append((str(src), seeds, "recorded" if rows else "kept" if whole else "recovered"))
         if curves_csv.exists():
             for r in _read_rows(curves_csv):
+                if not keep(r["task"]):
+                    continue
                 c = evals.setdefault((r["task"], r["method"], int(r["seed"])),
                                      {"env_steps": [], "episodes": [], m.column: []})
                 c["env_steps"].append(_num(r["env_steps"]))
@@ -1094,7 +1100,8 @@ def merge_tables(experiment: Experiment, sources: Sequence[str | os.PathLike], o
         if mine:
             curves[cell] = align_curves([np.array(evals[k]["env_steps"]) for k in mine],
                                         [np.array(evals[k][m.column]) for k in mine])
-    cmd = command or (f"python -m common.report {names} --merge " + " ".join(map(str, sources)) + f" --out {out_dir}")
+    cmd = command or (f"python -m common.report {names} --merge " + " ".join(map(str, sources))
+                      + (f" --tasks {','.join(tasks)}" if tasks else "") + f" --out {out_dir}")
     merged = Merged(cmd, tuple(map(str, sources)), {c: tuple(v) for c, v in cells.items()}, tuple(machines),
                     tuple(commits))
     s = Summary(experiment, budget, "", tuple(rows_order), tuple(quantities), curves, (), (),
@@ -1113,17 +1120,26 @@ def main(argv: Sequence[str] | None = None, experiments: Mapping[str, Experiment
     p.add_argument("--merge", nargs="+", metavar="FOLDER", default=None,
                    help="instead of reading runs, merge the committed tables in these folders (seeds of "
                         "one budget run in several sessions) into --out")
+    p.add_argument("--tasks", default=None, help="with --merge: comma-separated, merge only these tasks' cells")
     args = p.parse_args(argv)
     try:
         exp = get_experiment(args.experiment, experiments)
         if args.merge:
             if args.out is None:
                 raise ReportError("--merge needs --out (the folder the merged tables are written to)")
-            files = merge_tables(exp, args.merge, args.out)
+            files = merge_tables(exp, args.merge, args.out,
+                                 tasks=[t for t in args.tasks.split(",") if t] if args.tasks else None)
         else:
+            if args.tasks:
+                raise ReportError("--tasks goes with --merge")
             files = write_report(exp, args.runs_root, args.out, args.budget)
     except (ReportError, SweepError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # --out names a file, or a folder that cannot be written
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"error: cannot write the report: {where}{e.strerror or e}; --out must be a writable folder",
+              file=sys.stderr)
         return 2
     print(f"wrote {files.markdown}, {files.csv}, {files.png}, {files.seeds_csv}, {files.curves_csv}")
     return 0

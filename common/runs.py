@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from common import sinks
-from common.config import ConfigError
+from common.config import ConfigError, seed_error
 
 STATES = ("running", "done", "failed", "diverged")
 PACKAGES = ("jax", "jaxlib", "optax", "numpy", "scipy", "mujoco", "dm-control", "gymnasium", "tyro")
@@ -157,9 +157,9 @@ def _now() -> str:
 
 # ----------------------------------------------------------------------------- layout, status, meta
 def run_dir(root: str | os.PathLike, paper: str, experiment: str, task: str, method: str, seed: int) -> Path:
-    """``<root>/<paper>/<experiment>/<task>/<method>/seed<k>``; ``seed`` must be a whole number >= 0."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed {seed!r}: a seed must be a whole number >= 0")
+    """``<root>/<paper>/<experiment>/<task>/<method>/seed<k>``; ``seed`` must be a run seed (``config.seed_error``)."""
+    if (why := seed_error(seed)) is not None:
+        raise ConfigError(why)
     return Path(root) / paper / experiment / task / method / f"seed{int(seed)}"
 
 

@@ -63,6 +63,7 @@ from types import MappingProxyType
 from typing import Any
 
 from common import runs
+from common.config import seed_error
 
 BUDGETS: tuple[str, ...] = ("smoke", "local", "paper")
 """The three budgets every experiment is sized for: seconds (CI), a local machine, the thesis's."""
@@ -182,8 +183,8 @@ class Cell:
     def __post_init__(self) -> None:
         for kind in ("paper", "experiment", "task", "method"):
             _check_name(kind, getattr(self, kind))
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise SweepError(f"seed must be an int >= 0, got {self.seed!r}")
+        if (why := seed_error(self.seed)) is not None:
+            raise SweepError(why)
         object.__setattr__(self, "overrides", freeze_overrides(self.overrides))
 
     @property
@@ -825,18 +826,26 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
                          "and pass the address it prints, or leave out --address for a local instance") from e
 
 
+LOOPBACK = "127.0.0.1"  # the address every local Ray instance the project starts binds to
+
+
 def init_ray(address: str | None, num_cpus: int, log: Callable[[str], None] = print) -> bool:
-    """Connect to the Ray cluster at ``address`` (or ``RAY_ADDRESS``), or start a local instance with ``num_cpus`` CPUs,
-    unless Ray is initialized already; returns whether this call started it (then the caller shuts it down).
+    """Connect to the Ray cluster at ``address`` (or ``RAY_ADDRESS``), or start a local instance with ``num_cpus`` CPUs
+    bound to the loopback address (:data:`LOOPBACK`: nothing it serves is reachable from another machine), unless
+    Ray is initialized already; returns whether this call started it (then the caller shuts it down).
     Errors are one :class:`SweepError` line naming where it tried."""
+    address = address or os.environ.get("RAY_ADDRESS") or None  # (Ray's own variable for a cluster to join)
+    # Ray gives a node on Linux the machine's network address, even when asked for 127.0.0.1; with this switch off
+    # (read when ray is imported) it takes the loopback address, as it does on macOS and Windows. A local instance
+    # whose node address is not the loopback one after all (ray imported before this was set) is refused below.
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
         import ray
     except ImportError as e:
         raise SweepError(f"Ray is needed (pip install ray==2.60.0); import failed: {e}") from e
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
         return False
-    address = address or os.environ.get("RAY_ADDRESS") or None  # (Ray's own variable for a cluster to join)
     if address:
         _check_reachable(address)
     # A local instance gets a second try: Ray waits a fixed 30 s for its raylet, which a loaded
@@ -846,8 +855,15 @@ def init_ray(address: str | None, num_cpus: int, log: Callable[[str], None] = pr
             if address:
                 ray.init(address=address)
             else:
-                ray.init(num_cpus=num_cpus, include_dashboard=False)
+                ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address=LOOPBACK)
+                bound = ray.util.get_node_ip_address()
+                if bound != LOOPBACK:
+                    ray.shutdown()
+                    raise SweepError(f"the local Ray instance bound to {bound}, not {LOOPBACK}: ray was imported before "
+                                     "common.sweep.init_ray; set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 before importing it")
             return True
+        except SweepError:
+            raise
         except Exception as e:  # connection errors come in many types
             ray.shutdown()
             if address or attempt == 1:

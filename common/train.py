@@ -32,6 +32,7 @@ from common.config import (
 )
 from common.ddpg import PRESETS, DDPGConfig, ddpg_config
 from common.experiments import EXPERIMENTS, run_ddpg, split_overrides
+from common.lifecycle import check_resume
 from common.loop import DivergedError, LoopConfig
 from common.sweep import Experiment
 
@@ -88,6 +89,7 @@ def _main(argv: list[str], experiment: Experiment, prog: str, description: str) 
     check_seed(args.seed)
     check_replay_capacity(args.loop.replay_capacity, args.agent.batch_size, "--agent.batch-size")
     run_dir = runs.run_dir(args.runs_root, experiment.paper, experiment.name, args.task, "ddpg", args.seed)
+    check_resume(run_dir, args.resume)
     agent_over = {f.name: getattr(args.agent, f.name) for f in dataclasses.fields(DDPGConfig)}
     row = run_ddpg(args.task, args.seed, args.preset, agent_over, args.loop, run_dir, args.resume,
                    {"paper": experiment.paper, "experiment": experiment.name, "budget": args.budget},
@@ -184,6 +186,7 @@ def run_single(m: Any, args: Any, groups: tuple[str, ...], paper: str, prog: str
     """One run of method ``m`` with the parsed ``args`` into ``<runs_root>/<paper>/single/<task>/<method>/seed<k>``;
     returns ``(the last metrics row, the run folder)``."""
     run_dir = runs.run_dir(args.runs_root, paper, SINGLE_RUN_EXPERIMENT, args.task, args.method, args.seed)
+    check_resume(run_dir, args.resume)
     row = m.run(args.task, args.seed, {g: getattr(args, g) for g in groups}, run_dir, args.resume,
                 {"paper": paper, "experiment": SINGLE_RUN_EXPERIMENT, "budget": args.budget},
                 {"command": f"{prog} " + " ".join(argv)})

@@ -32,7 +32,7 @@ from pathlib import Path  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common import api  # noqa: E402
+from common import api, runs  # noqa: E402
 
 
 def frames(policy: Callable, task: str | None = None, episodes: int = 1, seed: int = 0, width: int = 320,
@@ -106,7 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=int, default=None, help="the checkpoint's step (default: the latest)")
     ap.add_argument("--fps", type=float, default=None, help="default: the task's real time")
     args = ap.parse_args(argv)
-    out = render(api.load_policy(args.run, args.step), None, args.out, args.episodes, args.seed, args.fps)
+    if args.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        policy = api.load_policy(args.run, args.step)
+    except (OSError, ValueError, KeyError, runs.RunError) as e:  # as `evaluate` reports it
+        print(f"error: cannot load a policy from {args.run}: {e}", file=sys.stderr)
+        return 2
+    out = render(policy, None, args.out, args.episodes, args.seed, args.fps)
     print(out)
     return 0
 

@@ -14,6 +14,7 @@ if os.environ.get("VERIFY_ISA") and "--xla_cpu_max_isa" not in os.environ["XLA_F
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local Ray instance on 127.0.0.1 (common.sweep.init_ray)
 
 import jax  # noqa: E402
 

@@ -164,9 +164,10 @@ def qprop_holds_fn(method: str) -> Callable[[dict], bool]:
 
 # ----------------------------------------------------------------------------- TDM, 7-DoF reacher
 TDM_TASK = "reacher7dof"
-# The TDM test: the reacher preset (I = 25, Eq. 5.9, ...) with the target networks Polyak-averaged after every update
-# (target_every 1, the DDPG paper's rule): the setting that learns fastest early (papers/tdm_iclr18/RESULTS.md,
-# "Diagnosis"; the default, once per env step, needs ~8,000 steps), so that 3,000 env steps show learning.
+# The TDM test: the "rlkit" configuration's reacher point (I = 25, Eq. 5.9, ...) with the target networks
+# Polyak-averaged after every update (target_every 1, the DDPG paper's rule), so that 3,000 env steps show learning
+# (papers/tdm_iclr18/RESULTS.md, "Diagnosis"). The margins below were measured on this configuration.
+TDM_METHOD = "tdm_rlkit"
 TDM_OVERRIDES = {"agent.target_every": 1}
 
 
@@ -178,7 +179,7 @@ def tdm_run(seed: int, d: Path) -> None:
     from papers.tdm_iclr18.experiments import run_one, split
 
     _, parts = split(TDM_OVERRIDES)
-    run_one(TDM_TASK, seed, "tdm", parts, tdm_loop(), d, False, {"budget": "test"})
+    run_one(TDM_TASK, seed, TDM_METHOD, parts, tdm_loop(), d, False, {"budget": "test"})
 
 
 def tdm_stats(m: dict) -> dict:

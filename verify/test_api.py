@@ -89,6 +89,9 @@ def test_policy_maps_env_observations_to_env_actions(trained):
     assert isinstance(obs, dict) and a.shape == env.action_space.shape and env.action_space.contains(a)
     with pytest.raises(ValueError, match="trained on"):
         api.evaluate(res.policy, "pusher2d", 1)
+    for bad in (0, -1, 2.5, True):  # used to return an empty result (0, -1) or fail deep in the loop (2.5)
+        with pytest.raises(ValueError, match="must be a whole number >= 1"):
+            api.evaluate(res.policy, None, bad)
 
 
 def test_find_cell():

@@ -278,7 +278,7 @@ def test_regenerating_reproduces_the_committed_tables_byte_for_byte():
     # the existing results re-reported: Table 3.2, Table 4.2 (HalfCheetah), Fig. 5.2 (reacher, pusher)
     assert verdicts[("naf_icml16", "3b")] == "consistent" and verdicts[("naf_icml16", "3d")] == "inconsistent"
     assert verdicts[("qprop_ipg", "6")] == "consistent" and verdicts[("qprop_ipg", "3e")] == "inconsistent"
-    assert verdicts[("tdm_iclr18", "4a")] == "consistent" and verdicts[("tdm_iclr18", "5c")] == "undecided"
+    assert verdicts[("tdm_iclr18", "4a")] == "consistent" and verdicts[("tdm_iclr18", "5b")] == "consistent"
     readme = claims.ROOT / "README.md"
     text = readme.read_text(encoding="utf-8")
     edited = text.replace("| **consistent** |", "| **inconsistent** |", 1)

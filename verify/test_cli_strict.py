@@ -63,6 +63,15 @@ def test_given_flags_reads_every_spelling():
 
 
 # common/train.py has no foreign group: DDPG reads both of its groups (--agent.*, --loop.*).
+@pytest.mark.parametrize("cli", CLIS)
+def test_resume_of_a_run_that_is_not_there_is_an_error(cli, tmp_path, capsys):
+    """A mistyped --runs-root with --resume used to train from scratch and exit 0."""
+    line = _error(cli, ["--budget", "smoke", "--resume"], tmp_path / "no_such_root", capsys)
+    assert line.startswith("error: ") and line.endswith("holds no run to resume (no config.json there): check "
+                                                        "--runs-root, or leave out --resume to start one")
+    assert not (tmp_path / "no_such_root").exists() or not any((tmp_path / "no_such_root").rglob("config.json"))
+
+
 @pytest.mark.parametrize("cli, argv, message", [
     ("tdm", ["--method", "ddpg", "--tdm.max-tau", "3"],
      "--tdm.max-tau does not apply to method 'ddpg'; its settings are --ddpg.*, --loop.*"),
@@ -125,10 +134,15 @@ def test_experiment_refuses_the_flags_its_grid_sets(cli, experiment, argv, flags
 
 
 @pytest.mark.parametrize("cli", CLIS)
-@pytest.mark.parametrize("seed", [["--seed", "-1"], ["--seed=-1"]])
-def test_a_negative_seed_is_an_error_before_any_folder(cli, seed, tmp_path, capsys):
+@pytest.mark.parametrize("seed", [["--seed", "-1"], ["--seed=-1"], ["--seed", "4294967295"],
+                                  ["--seed", "99999999999999999999"]])
+def test_a_seed_outside_32_bits_is_an_error_before_any_folder(cli, seed, tmp_path, capsys):
+    """Negative, or past what PRNGKey(seed + 1) keeps (a larger seed would share its keys with a smaller one, or
+    overflow in jax after the run folder was made)."""
+    value = seed[-1].removeprefix("--seed=")
     line = _error(cli, ["--budget", "smoke", *seed], tmp_path, capsys)
-    assert line == "error: --seed -1: a seed must be a whole number >= 0"
+    assert line == (f"error: --seed {value}: a seed must be a whole number from 0 to 4,294,967,294 "
+                    "(it seeds 32-bit random keys)")
     _no_run_folder(tmp_path)
 
 
@@ -136,7 +150,7 @@ def test_a_negative_seed_is_an_error_before_any_folder(cli, seed, tmp_path, caps
     ("ddpg", [], "--loop.replay-capacity 10 is below the minibatch size 256 (--agent.batch-size)"),
     ("naf", [], "--loop.replay-capacity 10 is below the minibatch size 64 (--naf.batch-size)"),
     ("naf", ["--method", "ddpg"], "--loop.replay-capacity 10 is below the minibatch size 64 (--ddpg.batch-size)"),
-    ("tdm", [], "--loop.replay-capacity 10 is below the minibatch size 128 (--ddpg.batch-size)"),
+    ("tdm", [], "--loop.replay-capacity 10 is below the minibatch size 64 (--ddpg.batch-size)"),
     ("tdm", ["--method", "her"], "--loop.replay-capacity 10 is below the minibatch size 128 (--ddpg.batch-size)"),
 ])
 def test_a_replay_below_the_batch_size_is_an_error(cli, argv, message, tmp_path, capsys):

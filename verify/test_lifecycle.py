@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from common import runs
-from common.lifecycle import DivergedError, Lifecycle, RunExistsError, hms
+from common.lifecycle import DivergedError, Lifecycle, NoRunToResumeError, RunExistsError, hms
 
 COLUMNS = ("env_steps", "eval_return")
 
@@ -80,6 +80,12 @@ def test_finish_then_reopen_returns_the_last_row_and_a_changed_config_is_refused
         _open(tmp_path)
     with pytest.raises(RunExistsError, match=r"differs in \['lr'\]"):
         _open(tmp_path, resume=True, record={"task": "t", "lr": 1e-4})
+
+
+def test_resume_of_an_empty_folder_is_refused_and_writes_nothing(tmp_path):
+    with pytest.raises(NoRunToResumeError, match="holds no run to resume"):
+        _open(tmp_path / "missing", resume=True)
+    assert not (tmp_path / "missing").exists() or not any((tmp_path / "missing").iterdir())
 
 
 def test_progress_lines_give_the_rate_and_eta_in_the_loops_unit(tmp_path, capsys):

@@ -296,6 +296,36 @@ def test_merge_tables_refuses_overlaps_unrecoverable_cells_and_curve_metrics_acr
     assert not (tmp_path / "out").exists()  # nothing written by a refused merge
 
 
+def test_an_out_that_is_a_file_is_one_error_line(tmp_path, capsys):
+    exp = fig52_toy()
+    write_run(tmp_path / "runs", exp, "reacher", "TDM", 0, rows_from([0.0] * 2, distances=[1.0, 0.2]))
+    report.write_report(exp, tmp_path / "runs", tmp_path / "src")
+    (tmp_path / "a_file").write_text("x")
+    assert report.main([exp.name, "--merge", str(tmp_path / "src"), "--out", str(tmp_path / "a_file")],
+                       experiments={exp.name: exp}) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: cannot write the report: ") and "writable folder" in err[0]
+    assert (tmp_path / "a_file").read_text() == "x"
+
+
+def test_merge_tables_keeps_only_the_given_tasks(tmp_path):
+    """A source holding cells of a task the merged table leaves out (a task since renamed): ``tasks`` keeps the
+    others' cells, curves and seeds, and the command it records names the filter."""
+    exp = fig52_toy()
+    for task in ("reacher", "old_pusher"):
+        for seed in range(2):
+            write_run(tmp_path / "runs", exp, task, "TDM", seed, rows_from([0.0] * 2, distances=[1.0, 0.2 + seed]))
+    report.write_report(exp, tmp_path / "runs", tmp_path / "src")
+    files = report.merge_tables(exp, [tmp_path / "src"], tmp_path / "merged", tasks=["reacher"])
+    for path in (files.csv, files.seeds_csv, files.curves_csv):
+        with open(path) as f:
+            assert {r["task"] for r in csv.DictReader(f)} == {"reacher"}, path
+    assert "--tasks reacher" in files.markdown.read_text()
+    everything = report.merge_tables(exp, [tmp_path / "src"], tmp_path / "all")
+    with open(everything.csv) as f:
+        assert {r["task"] for r in csv.DictReader(f)} == {"reacher", "old_pusher"}
+
+
 def test_a_curve_metric_merges_cell_by_cell_keeping_each_cells_summary(tmp_path):
     """Table 4.2's metric (max of the seed-averaged curve) cannot combine seeds of two sources, but tables of
     disjoint cells merge: each cell's summary is the one its own source's report computed, bit for bit."""

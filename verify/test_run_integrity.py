@@ -274,6 +274,8 @@ def test_run_files_follow_the_process_umask(tmp_path):
 def test_a_negative_seed_is_refused_before_any_folder(tmp_path):
     from common.config import ConfigError
 
-    with pytest.raises(ConfigError, match="a seed must be a whole number >= 0"):
-        runs.run_dir(tmp_path, "p", "e", "t", "m", -1)
+    for bad in (-1, 2**32 - 1, True, 1.0):
+        with pytest.raises(ConfigError, match="a seed must be a whole number from 0 to 4,294,967,294"):
+            runs.run_dir(tmp_path, "p", "e", "t", "m", bad)
+    assert runs.run_dir(tmp_path, "p", "e", "t", "m", 2**32 - 2).name == "seed4294967294"
     assert not any(tmp_path.iterdir())

@@ -423,3 +423,20 @@ def test_ray_backend_two_cell_grid(tmp_path, monkeypatch, capsys):
     assert runs.read_status(bad.run_dir(root))["state"] == "failed"
     assert "ValueError: boom" in (bad.run_dir(root) / "error.txt").read_text()
     assert "ray backend" in out and "1 done, 1 not done, of 2 cells" in out
+
+
+def test_a_local_ray_instance_binds_to_the_loopback_address(monkeypatch):
+    """The sweep's (and asynchronous NAF's) local Ray instance reports 127.0.0.1 as its node's and its GCS's address,
+    not the machine's network address."""
+    ray = pytest.importorskip("ray", reason="ray is an optional extra (requirements/test.txt); not installed")
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
+    assert not ray.is_initialized()
+    assert sweep.init_ray(None, num_cpus=1, log=lambda _: None)
+    try:
+        nodes = ray.nodes()
+        assert [n["NodeManagerAddress"] for n in nodes] == [sweep.LOOPBACK]
+        assert ray.get_runtime_context().gcs_address.startswith(sweep.LOOPBACK + ":")
+        assert ray.util.get_node_ip_address() == sweep.LOOPBACK
+    finally:
+        ray.shutdown()

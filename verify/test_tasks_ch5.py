@@ -18,7 +18,7 @@ import pytest
 from common import tasks
 from common.tasks.base import state_slice
 
-CH5 = ("reacher7dof", "pusher2d", "cheetah_vel", "ant_pos", "ant_posvel")
+CH5 = ("reacher7dof", "pusher2d", "cheetah_vel", "ant_pos", "ant_posvel", "pusher2d_point")
 
 
 def _goals(name, n, **kwargs):
@@ -30,7 +30,8 @@ def _goals(name, n, **kwargs):
     "name, horizon, obs_dim, act_dim, goal_indices, weights",
     [
         ("reacher7dof", 100, 17, 7, tuple(range(17)), (1.0,) * 17),  # 5.5: all state components
-        ("pusher2d", 50, 10, 3, (6, 7, 8, 9), (1.0,) * 4),  # hand xy + puck xy
+        ("pusher2d", 100, 10, 3, (6, 7, 8, 9), (1.0,) * 4),  # hand xy + puck xy; the authors' horizon 100
+        ("pusher2d_point", 50, 10, 3, (6, 7, 8, 9), (1.0,) * 4),  # B.1.6's horizon 50
         ("cheetah_vel", 100, 17, 6, (8,), (1.0,)),  # x-velocity qvel[0]
         ("ant_pos", 50, 29, 8, (0, 1), (1.0, 1.0)),  # torso xy
         ("ant_posvel", 50, 31, 8, (0, 1, 29, 30), (0.1, 0.1, 0.9, 0.9)),  # B.1.6 weights
@@ -123,8 +124,9 @@ def test_reacher7dof_reward_is_negative_tip_distance():
 # ----------------------------------------------------------------------------
 
 
-def test_pusher_reward_two_stage_hand_computed():
-    env = tasks.make("pusher2d", seed=0)
+@pytest.mark.parametrize("name", ["pusher2d", "pusher2d_point"])
+def test_pusher_reward_two_stage_hand_computed(name):
+    env = tasks.make(name, seed=0)
     target = np.array([1.0, 0.0])
     desired = np.concatenate([target, target])
     # far from the puck: only -||hand - puck||
@@ -139,8 +141,70 @@ def test_pusher_reward_two_stage_hand_computed():
     np.testing.assert_allclose(batch, [-0.5, 1.6])
 
 
-def test_pusher_start_distribution_and_observation():
+def test_pusher_model_has_the_authors_physical_facts():
+    """jcoreyes/erl railrl/envs/assets/3link_gripper_push_2d.xml @88f51eb1, as cited in the asset."""
+    m = tasks.make("pusher2d", seed=0).model
+    assert (m.nq, m.nv, m.nu) == (5, 5, 3) and m.opt.gravity.tolist() == [0.0, 0.0, 0.0]
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    links = [m.geom(n) for n in ("link1", "link2", "link3")]
+    assert [g.size[1] * 2 for g in links] == pytest.approx([0.4] * 3)  # capsule half-length 0.2
+    assert [g.size[0] for g in links] == pytest.approx([0.06] * 3)
+    puck = m.geom("puck")
+    assert puck.type == mujoco.mjtGeom.mjGEOM_CYLINDER and puck.size[:2] == pytest.approx([0.1, 0.1])
+    assert m.body("puck").mass[0] == pytest.approx(1e-5 * np.pi * 0.1**2 * 0.2)  # density 1e-5
+    np.testing.assert_allclose(m.dof_armature, 0.04)
+    np.testing.assert_allclose(m.dof_damping, [1.0, 1.0, 1.0, 0.5, 0.5])
+    assert set(m.geom_condim[m.geom_contype > 0].tolist()) == {1}  # frictionless contacts
+    np.testing.assert_allclose(m.actuator_gear[:, 0] * m.actuator_ctrlrange[:, 1], 3.0)  # +-3 torque
+    # the hand point sits inside the U: 0.15 in front of the bar, between the two fingers
+    hand = m.site_pos[m.site("hand").id]
+    fingers = [m.geom(n) for n in ("finger_l", "finger_r")]
+    assert hand[0] == pytest.approx(0.15) and all(abs(g.pos[1]) == pytest.approx(0.2) for g in fingers)
+
+
+def test_pusher_start_and_goal_distributions():
+    """Pusher2DEnv.reset_model and HandCylinderXYPusher2DEnv.sample_goal_states (jcoreyes/erl @88f51eb1): puck
+    start in [0.3, 0.8] x [-0.8, -0.3], hand and puck goals in [-1, 0] x [-1, 1]; the start puck-to-target
+    distance of Fig. 5.2b's curves (about 1.2 at their first point) has mean 1.3113 over these boxes."""
     env = tasks.make("pusher2d", seed=4)
+    starts, hand_to_puck = [], []
+    for _ in range(400):
+        obs, _ = env.reset()
+        o, g = obs["observation"], obs["desired_goal"]
+        puck = o[8:10]
+        assert 0.3 <= puck[0] <= 0.8 and -0.8 <= puck[1] <= -0.3
+        assert np.all(g[[0, 2]] >= -1.0) and np.all(g[[0, 2]] <= 0.0)
+        assert np.all(np.abs(g[[1, 3]]) <= 1.0)
+        np.testing.assert_allclose(o[6:8], env.data.site_xpos[env.model.site("hand").id][:2])
+        assert np.all(np.abs(o[:3]) <= 0.1) and np.all(o[3:6] == 0.0)
+        starts.append(np.linalg.norm(puck - g[2:4]))
+        hand_to_puck.append(np.linalg.norm(o[6:8] - puck))
+    assert np.mean(starts) == pytest.approx(1.3113, abs=0.05)  # standard error 0.019
+    assert 0.2 < np.mean(hand_to_puck) < 0.5  # the hand starts about 0.35 from the puck
+    assert np.corrcoef(*np.stack([env.reset()[0]["desired_goal"][[0, 2]] for _ in range(200)]).T)[0, 1] ** 2 < 0.05
+
+
+def test_a_hand_written_controller_pushes_the_puck_to_its_goal():
+    """Real contact dynamics of the gripper and the light puck, over one 100-step episode per seed: the controller
+    brings half of the pucks within 0.2 of their goals (targets behind the base it cannot push around to), where
+    doing nothing leaves them where they start (about 1.3 away)."""
+    finals, starts = [], []
+    for seed in range(20):
+        env = tasks.make("pusher2d", seed=seed)
+        obs, _ = env.reset(seed=seed)
+        starts.append(np.linalg.norm(obs["achieved_goal"][2:] - obs["desired_goal"][2:]))
+        controller = env.unwrapped.scripted_policy()
+        for _ in range(tasks.spec("pusher2d").horizon):
+            obs, _, terminated, truncated, info = env.step(controller(env.unwrapped))
+            if terminated or truncated:
+                break
+        finals.append(info["task_distance"])
+    assert np.mean(np.array(finals) < 0.2) >= 0.4, np.round(finals, 3)
+    assert np.median(finals) < 0.5 * np.median(starts), (np.median(finals), np.median(starts))
+
+
+def test_point_pusher_start_distribution_and_observation():
+    env = tasks.make("pusher2d_point", seed=4)
     for _ in range(20):
         obs, _ = env.reset()
         o = obs["observation"]
@@ -153,9 +217,9 @@ def test_pusher_start_distribution_and_observation():
         assert np.all(np.abs(o[:3]) <= 0.1)
 
 
-def test_pusher_arm_actually_pushes_the_puck():
+def test_point_pusher_arm_actually_pushes_the_puck():
     """Real contact dynamics: sweep the arm into a puck placed beside the last link."""
-    env = tasks.make("pusher2d", seed=0)
+    env = tasks.make("pusher2d_point", seed=0)
     env.reset()
     state = env.get_state()
     qpos = state_slice(env.model, "qpos")

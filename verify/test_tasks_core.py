@@ -30,7 +30,7 @@ RK4_TASKS = {"Ant-v5", "Walker2d-v5", "Hopper-v5", "Humanoid-v5", "Reacher-v5",
              "InvertedPendulum-v5", "ant_pos", "ant_posvel"}
 # Tasks whose observation is a differentiable function of the state (observation_jacobian).
 OBS_JACOBIAN = {"HalfCheetah-v5", "Walker2d-v5", "Hopper-v5", "InvertedPendulum-v5",
-                "reacher7dof", "pusher2d", "cheetah_vel"}
+                "reacher7dof", "pusher2d", "pusher2d_point", "cheetah_vel"}
 # ... and whose observation also determines the state it reads (coords="obs").
 OBS_LINEAR = {"HalfCheetah-v5", "reacher7dof", "cheetah_vel"}
 # gymnasium's forward rewards read body positions left over by the previous mj_step (one
@@ -77,7 +77,7 @@ def test_registry_lists_every_task_once():
         assert name in all_names
         assert tasks.spec(name).name == name
     assert set(tasks.names(5)) == {"reacher7dof", "pusher2d", "cheetah_vel", "ant_pos",
-                                   "ant_posvel"}
+                                   "ant_posvel", "pusher2d_point"}
 
 
 def test_unknown_name_error_lists_known_names():

@@ -111,15 +111,15 @@ def _state(agent, seed):
     return st
 
 
-def _np_mlp(params, x, extra=None, extra_at=0, tanh_out=False):
-    """float64 numpy MLP (ReLU hidden layers; the extra input concatenated at layer ``extra_at``)."""
+def _np_mlp(params, x, extra=None, extra_at=0, tanh_out=False, activation="relu"):
+    """float64 numpy MLP (ReLU or softplus hidden layers; the extra input concatenated at layer ``extra_at``)."""
     h = np.asarray(x, np.float64)
     for i, layer in enumerate(params):
         if extra is not None and i == extra_at:
             h = np.concatenate([h, np.asarray(extra, np.float64)], -1)
         h = h @ np.asarray(layer["w"], np.float64) + np.asarray(layer["b"], np.float64)
         if i < len(params) - 1:
-            h = np.maximum(h, 0.0)
+            h = np.maximum(h, 0.0) if activation == "relu" else np.logaddexp(h, 0.0)
     return np.tanh(h) if tanh_out else h
 
 
@@ -474,7 +474,8 @@ def test_reacher_planner_picks_the_best_candidate():
         tau = agent.tdm.max_tau - x[-1] % (agent.tdm.max_tau + 1)
         xs = np.concatenate([np.broadcast_to(x[:17], (50, 17)), cand, np.full((50, 1), tau)], 1)
         acts = _np_mlp(actor, xs, tanh_out=True)
-        dist = np.linalg.norm(_np_mlp(critic, xs, acts)[:, 14:17] - tip, axis=-1)
+        f = _np_mlp(critic, xs, acts, activation=agent.cfg.critic_activation)  # softplus in the default configuration
+        dist = np.linalg.norm(f[:, 14:17] - tip, axis=-1)
         best, second = np.argsort(dist)[:2]
         assert dist[second] - dist[best] > 1e-3 * dist[best]  # no near tie: float32 and float64 agree on the argmin
         np.testing.assert_allclose(goal[i], cand[best], rtol=1e-5, atol=1e-5)

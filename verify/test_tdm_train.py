@@ -47,12 +47,11 @@ def test_first_updates_regression(method, tmp_path, num_regression):
 
 @pytest.mark.portable
 def test_tdm_gets_better_on_the_reacher(tmp_path):
-    """TDM learns the 7-DoF reacher through the real loop: the preset (I = 25, Eq. 5.9, Huber, 25% rollout goals)
-    with per-update Polyak targets, 3,000 env steps; the best of the last three final distances is below
-    margins.TDM_CEIL and margins.TDM_GAIN below the first evaluation (before any update; random actions: 0.85).
-    Margins: verify/results/learning_margins.csv (``python -m verify.margins --cases tdm``: 5 seeds x {native,
-    SSE4.2}, 0.11-0.33 against the ceiling 0.5). (Before issue 16 the local-budget TDM, I = 5 and Eq. 5.8, ended
-    10,000 steps at 0.81, above the ceiling; this test's exact setting was not run on that code.)"""
+    """TDM learns the 7-DoF reacher through the real loop: the "rlkit" configuration's point (I = 25, Eq. 5.9,
+    Huber, 25% rollout goals) with per-update Polyak targets, 3,000 env steps; the best of the last three final
+    distances is below margins.TDM_CEIL and margins.TDM_GAIN below the first evaluation (before any update; random
+    actions: 0.85). Margins: verify/results/learning_margins.csv (``python -m verify.margins --cases tdm``: 5 seeds x
+    {native, SSE4.2}, 0.11-0.33 against the ceiling 0.5)."""
     d = tmp_path / "run"
     margins.tdm_run(0, d)
     m = runs.read_metrics(d / "metrics.csv")
@@ -71,10 +70,10 @@ def test_short_run_records_what_ran(short_run):
     method, d = short_run
     cfg = runs.read_json(d / "config.json")
     assert cfg["method"] == method and cfg["task"] == TASK
-    if method == "tdm":  # the task preset (REFERENCE.md: rlkit reacher max_tau 10, reward scale 100)
-        assert cfg["tdm"]["max_tau"] == hparams.TASK_PRESETS[TASK]["max_tau"]
-        assert cfg["tdm"]["reward_scale"] == hparams.TASK_PRESETS[TASK]["reward_scale"]
-        assert cfg["agent"]["gamma"] == 1.0 and cfg["agent"]["batch_size"] == 128  # Eq. 5.5; B.1.3
+    if method == "tdm":  # the default configuration's task point (AUTHORS_CODE.md: tau_max 15, no reward scale)
+        point = hparams.task_point(TASK)
+        assert cfg["tdm"]["max_tau"] == point["max_tau"] == 15 and cfg["tdm"]["reward_scale"] == point["reward_scale"]
+        assert cfg["agent"]["gamma"] == 1.0 and cfg["agent"]["batch_size"] == 64  # Eq. 5.5; the ICLR runs' batch
     if method == "model_based":  # run_mb: the normalization rollouts are random-action steps
         assert cfg["loop"]["random_steps"] == cfg["loop"]["learning_starts"] == 2 * 100
 
@@ -135,19 +134,40 @@ def test_grids_follow_the_thesis():
     assert set(paper.tasks) == set(experiments.TASKS) and len(paper.seeds) == 3  # Fig. 5.2: 5 tasks, 3 seeds
     m = e["fig_5_3b"].methods
     taus = {m[v].configs("pusher2d")["tdm"].max_tau for v in e["fig_5_3b"].grids["paper"].methods}
-    assert {15, 25, 49} <= taus  # B.1.2's tau_max grid {15, 25, H - 1} on the pusher (H = 50)
+    assert taus == {1, 5, 15, 50}  # the authors' Fig. 5.3b (tau_sweep.py @7bc11b74)
     assert m["tdm_scalar"].changes == {"tdm": {"vectorized": False}} and "tdm_scalar" in e["fig_5_3a"].grids["paper"].methods
     i_values = {m[v].configs("ant_pos")["ddpg"].updates_per_step for v in e["fig_b_1"].grids["paper"].methods}
     assert {1, 5, 10} <= i_values  # B.1.2's I grid
-    t, d = hparams.tdm_configs("ant_pos")
-    assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position (REFERENCE.md)
+    t, d = hparams.tdm_configs("ant_pos", configuration="rlkit")
+    assert (t.max_tau, t.reward_scale, d.updates_per_step) == (49, 10.0, 5)  # rlkit ant_position.py
     assert d.tau == 1e-3 and d.actor_hidden == (300, 300) and d.critic_action_layer == 0  # B.1.3, rlkit
-    # B.1.3's polyak 0.999 once per env step; the measured departures (hparams.TDM_DEPARTURES, RESULTS.md "Diagnosis")
+    # rlkit's configuration: B.1.3's polyak 0.999 once per env step, Huber, 25% rollout goals
     assert d.target_every == 0 and d.actor_first and (t.loss, t.rollout_goal_fraction) == ("huber", 0.25)
-    t, d = hparams.tdm_configs("reacher7dof")
-    assert t.extraction == "eq_5_9" and d.updates_per_step == 25  # rlkit reacher_7dof: Eq. 5.9 goal, I = 25
+    # the thesis text: squared error, every sample relabelled, Eq. 5.8, per-update targets, batch 128, ReLU
+    t, d = hparams.tdm_configs("reacher7dof", configuration="thesis")
+    assert (t.loss, t.rollout_goal_fraction, t.extraction) == ("mse", 0.0, "auto")
+    assert (d.target_every, d.batch_size, d.critic_activation) == (1, 128, "relu")
+    # the authors' ICLR runs (AUTHORS_CODE.md): per-update soft targets, batch 64, softplus critic, no reward scale
+    t, d = hparams.tdm_configs("reacher7dof", configuration="iclr2018")
+    assert (t.max_tau, t.reward_scale, t.extraction, d.updates_per_step) == (15, 1.0, "eq_5_9", 25)
+    assert (d.target_every, d.tau, d.batch_size, d.critic_activation) == (1, 1e-3, 64, "softplus")
+    t, d = hparams.tdm_configs("pusher2d", configuration="iclr2018")
+    assert (t.max_tau, t.reward_scale, d.updates_per_step) == (5, 1.0, 5)
+    assert hparams.loop_fields("iclr2018") == {"replay_capacity": 200_000, "learning_starts": 64, "eval_episodes": 10}
     local = dict(dict(e["fig_5_2"].grids["local"].method_overrides)["tdm"])
     assert "ddpg.updates_per_step" not in local  # the local budget is the authors' reacher run: the preset's I = 25
+    assert local["loop.learning_starts"] == 64 and local["loop.eval_episodes"] == 10  # the configuration's loop
+    with pytest.raises(ConfigError, match="unknown TDM configuration 'iclr'"):
+        hparams.tdm_configs("reacher7dof", configuration="iclr")
+
+
+def test_each_configuration_runs_with_its_own_loop_fields():
+    """A single run of a named configuration takes that configuration's loop fields, not the default's."""
+    rl = experiments.single_run_overrides("local", "tdm_rlkit")
+    assert rl["loop.learning_starts"] == 1_000 and rl["loop.eval_episodes"] == 5 and "loop.replay_capacity" not in rl
+    ic = experiments.single_run_overrides("local", "tdm_iclr2018")
+    assert ic == experiments.single_run_overrides("local", "tdm")  # the default is the ICLR configuration
+    assert experiments.METHODS["tdm"].configs("pusher2d") == experiments.METHODS["tdm_iclr2018"].configs("pusher2d")
 
 
 def test_evaluate_cli_reloads_a_tdm_checkpoint(short_run, capsys):
@@ -179,7 +199,7 @@ def test_diagnose_experiments_on_a_checkpoint(short_run, tmp_path, capsys):
         total = sum(v for k, v in share.items() if k.startswith(kind))
         assert total == pytest.approx(1.0, rel=1e-5)
     dead = dict(diagnose.dead_units(str(d), None, batches=1))
-    max_tau = hparams.TASK_PRESETS[TASK]["max_tau"]
+    max_tau = hparams.task_point(TASK)["max_tau"]
     assert len(dead) == (max_tau + 1) * 2 * 2 and all(0.0 <= v <= 1.0 for v in dead.values())
     r = dict(diagnose.rank(str(d), None, episodes=1, candidates=8, every=50))
     assert r["states"] == 2

@@ -90,3 +90,12 @@ def test_show_renders_a_trained_run(tmp_path, capsys):
     assert video.main(["--run", str(res.run_dir), "--out", str(out), "--episodes", "2", "--seed", "3"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     assert len(read_mp4(out)) == sum(n + 1 for n in lengths(res.policy, None, 2, seed=3))
+
+
+def test_show_of_a_folder_without_a_run_is_one_error_line(tmp_path, capsys):
+    from common import video
+
+    assert video.main(["--run", str(tmp_path), "--out", str(tmp_path / "x.mp4")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: cannot load a policy from {tmp_path}: ") and "config.json" in err[0]
+    assert not (tmp_path / "x.mp4").exists()

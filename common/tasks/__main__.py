@@ -1,12 +1,14 @@
 """Look at the tasks (issue 3 item 6).
 
     python -m common.tasks list
-    MUJOCO_GL=egl python -m common.tasks show NAME [--out DIR] [--steps N] [--seed S]
+    MUJOCO_GL=egl python -m common.tasks show NAME [--out DIR] [--steps N] [--seed S] [--policy scripted]
     python -m common.tasks table [--episodes 10] [--chapter 5] [NAME ...]
     python -m common.tasks bench [--seconds 2] [NAME ...]
 
 ``show`` renders offscreen (set ``MUJOCO_GL=egl``; ``osmesa`` where there is
-no GPU driver) a PNG of the start state and a GIF of a random rollout.
+no GPU driver) a PNG of the start state and a GIF of a random rollout; with
+``--policy scripted``, of the task's hand-written policy (``pusher2d``), and a
+PNG of its last frame (``NAME_scripted_end.png``).
 ``table`` prints a markdown table of every task's sizes, horizon and
 random-agent score (``registry.random_score``); ``bench`` prints env steps/s
 beside the raw ``mj_step`` rate of the same model (``registry.bench_steps``).
@@ -35,9 +37,13 @@ def _camera(env):
     return cam
 
 
+POLICIES = ("random", "scripted")
+
+
 def render_frames(name: str, *, seed: int = 0, steps: int = 60, width: int = 320,
-                  height: int = 240) -> list[np.ndarray]:
-    """RGB frames (uint8 HxWx3) of the start state and of ``steps`` random actions."""
+                  height: int = 240, policy: str = "random") -> list[np.ndarray]:
+    """RGB frames (uint8 HxWx3) of the start state and of ``steps`` actions of ``policy``: random, or the task's
+    hand-written ``scripted_policy()``."""
     import mujoco
 
     env = make(name, seed=seed)
@@ -45,6 +51,11 @@ def render_frames(name: str, *, seed: int = 0, steps: int = 60, width: int = 320
     model = base.model
     width = min(width, int(model.vis.global_.offwidth))
     height = min(height, int(model.vis.global_.offheight))
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; known: {list(POLICIES)}")
+    if policy == "scripted" and not hasattr(base, "scripted_policy"):
+        raise ValueError(f"task {name!r} has no scripted policy (pusher2d has one); use --policy random")
+    scripted = base.scripted_policy() if policy == "scripted" else None
     renderer = mujoco.Renderer(model, height, width)
     frames = []
     try:
@@ -54,9 +65,12 @@ def render_frames(name: str, *, seed: int = 0, steps: int = 60, width: int = 320
             frames.append(renderer.render().copy())
             if t == steps:
                 break
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            action = scripted(base) if scripted is not None else env.action_space.sample()
+            _, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 env.reset()
+                if scripted is not None:
+                    scripted.reset()
     finally:
         renderer.close()
         env.close()
@@ -64,15 +78,19 @@ def render_frames(name: str, *, seed: int = 0, steps: int = 60, width: int = 320
 
 
 def show(name: str, out: str, *, seed: int = 0, steps: int = 60, width: int = 320,
-         height: int = 240) -> tuple[str, str]:
-    """Write ``OUT/NAME.png`` (start state) and ``OUT/NAME.gif`` (random rollout)."""
+         height: int = 240, policy: str = "random") -> tuple[str, str]:
+    """Write ``OUT/NAME.png`` (start state) and ``OUT/NAME.gif`` (random rollout); with ``policy="scripted"``,
+    ``OUT/NAME_scripted.gif`` and the last frame ``OUT/NAME_scripted_end.png``."""
     import imageio.v3 as iio
 
-    frames = render_frames(name, seed=seed, steps=steps, width=width, height=height)
+    frames = render_frames(name, seed=seed, steps=steps, width=width, height=height, policy=policy)
     os.makedirs(out, exist_ok=True)
+    stem = name if policy == "random" else f"{name}_{policy}"
     png = os.path.join(out, f"{name}.png")
-    gif = os.path.join(out, f"{name}.gif")
+    gif = os.path.join(out, f"{stem}.gif")
     iio.imwrite(png, frames[0])
+    if policy != "random":
+        iio.imwrite(os.path.join(out, f"{stem}_end.png"), frames[-1])
     fps = 1.0 / spec(name).dt if spec(name).dt > 0 else 20.0
     iio.imwrite(gif, np.stack(frames), duration=1000.0 / min(fps, 50.0), loop=0)
     return png, gif
@@ -125,6 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_show.add_argument("--steps", type=int, default=60)
     p_show.add_argument("--width", type=int, default=320)
     p_show.add_argument("--height", type=int, default=240)
+    p_show.add_argument("--policy", choices=POLICIES, default="random")
     p_table = sub.add_parser("table", help="sizes, horizon and random-agent score per task")
     p_table.add_argument("names", nargs="*")
     p_table.add_argument("--episodes", type=int, default=10)
@@ -142,8 +161,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{name:22s} ch{s.chapter}  {s.description}")
         return 0
     if args.command == "show":
-        png, gif = show(args.name, args.out, seed=args.seed, steps=args.steps,
-                        width=args.width, height=args.height)
+        try:
+            png, gif = show(args.name, args.out, seed=args.seed, steps=args.steps,
+                            width=args.width, height=args.height, policy=args.policy)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         print(png)
         print(gif)
         return 0

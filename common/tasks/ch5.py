@@ -123,37 +123,27 @@ class Reacher7Dof(GoalTask):
 
 
 # ----------------------------------------------------------------------------
-# Pusher
+# Pushers
 # ----------------------------------------------------------------------------
 
 
-class Pusher2D(GoalTask):
-    """Pusher (B.1.6 "Pusher"; REFERENCE.md: 3-DoF planar arm, 10-D obs,
-    goal = hand xy + puck xy).
+class _PlanarPusher(GoalTask):
+    """What both pushers share: a 3-DoF planar arm (hinges ``qpos[0:3]``), a puck on two slide
+    joints (``qpos[3:5]``), a ``hand`` site; the 10-D observation ``[3 joint angles, 3 joint
+    velocities, hand xy, puck xy]`` with goal indices (6, 7, 8, 9) = hand xy + puck xy; B.1.6's
+    two-stage reward and the puck-to-target task distance.
 
-    * Model: ``assets/ch5_pusher2d.xml`` (ours; top view, gravity 0, puck on two
-      damped slide joints whose ranges are the table edges +-1.2).
-    * Observation (10): 3 joint angles, 3 joint velocities, hand xy, puck xy.
-      The puck velocity is not observed (as in the thesis), so the
-      observation-space linearization is undefined (``coords="state"`` only).
-    * Action (3): joint torques, [-1, 1] (gears 2, 1.5, 0.5).
-    * Goal (4): hand xy and puck xy; the desired goal puts both at the target
-      (the optimal-control formulation of B.1.6 moves the hand goal with the
-      puck; that is the planner's business). Reward (B.1.6):
-      ``-||hand - puck||``, plus ``2 - ||puck - target||`` once
-      ``||hand - puck|| < 0.1``; the reward reads the target from the puck part
-      of the desired goal.
-    * Start: arm straight along +x with U(-0.1, 0.1) joint noise, zero velocity;
-      puck uniform in [-0.3, 0.3] x [0.4, 0.7]; target uniform in
-      [-0.6, 0.6] x [0.3, 0.8] at least 0.2 from the puck. Horizon 50.
+    Subclasses set ``HORIZON``, ``ASSET``, ``CAMERA`` and implement ``_reset_task``.
     """
 
-    HORIZON = 50
+    HORIZON: int
+    ASSET: str
+    CAMERA: dict
     NEAR = 0.1  # B.1.6: "Once the hand is near (within 0.1) of the puck"
     BONUS = 2.0  # B.1.6: "increased by 2 minus the Euclidean distance"
 
     def __init__(self, render_mode: str | None = None) -> None:
-        model = compile_model(path=os.path.join(ASSETS, "ch5_pusher2d.xml"))
+        model = compile_model(path=os.path.join(ASSETS, self.ASSET))
         super().__init__(
             model,
             obs_dim=10,
@@ -162,22 +152,9 @@ class Pusher2D(GoalTask):
             frame_skip=5,
             horizon=self.HORIZON,
             render_mode=render_mode,
-            camera={"distance": 2.4, "elevation": -90.0, "azimuth": 90.0,
-                    "lookat": [0.0, 0.2, 0.0]},
+            camera=self.CAMERA,
         )
         self._hand = model.site("hand").id
-
-    def _reset_task(self) -> None:
-        rng = self.np_random
-        puck = rng.uniform((-0.3, 0.4), (0.3, 0.7))
-        while True:  # rejection sampling keeps every draw on np_random
-            target = rng.uniform((-0.6, 0.3), (0.6, 0.8))
-            if np.linalg.norm(target - puck) >= 0.2:
-                break
-        self.data.qpos[:3] = rng.uniform(-0.1, 0.1, size=3)
-        self.data.qpos[3:5] = puck
-        self._set_goal(np.concatenate([target, target]))
-        self.data.mocap_pos[0, :2] = target
 
     def _observation_vector(self, data: mujoco.MjData) -> np.ndarray:
         return np.concatenate([data.qpos[:3], data.qvel[:3], data.site_xpos[self._hand, :2],
@@ -205,6 +182,156 @@ class Pusher2D(GoalTask):
         reach = euclidean(hand, puck)
         carry = self.BONUS - euclidean(puck, target)
         return -reach + np.where(reach < self.NEAR, carry, 0.0)
+
+
+class Pusher2D(_PlanarPusher):
+    """Pusher as the authors built it (B.1.6 "Pusher"; the environment of the plotted TDM runs,
+    ``HandCylinderXYPusher2DEnv`` of jcoreyes/erl railrl/envs/multitask/pusher2d.py @88f51eb1,
+    launched by experiments/state_distance/get_results.py @88f51eb1 and @bbc6b20b, the launch of
+    the 10-27 run that experiments/state_distance/iclr2018/pusher_results.py @88f51eb1 plots).
+
+    * Model: ``assets/ch5_pusher2d_gripper.xml``, our MJCF with the physical facts of the
+      authors' ``3link_gripper_push_2d.xml`` (cited there): top view, gravity 0, timestep 0.01,
+      Euler; a fixed base capsule (radius 0.12), three 0.4-long capsule links (radius 0.06), a
+      U-shaped gripper (bar and two 0.2-long fingers, radius 0.04) with the hand point 0.15
+      inside the cup; a puck cylinder of radius 0.1, density 1e-5, on two slide joints with
+      armature 0.04 and damping 0.5; frictionless contacts (condim 1), margin 0.002.
+      frame_skip 5 (jcoreyes/erl railrl/envs/mujoco/pusher2d.py @88f51eb1), dt 0.05.
+    * Observation (10): 3 joint angles, 3 joint velocities, hand xy (the gripper's "tip center"
+      site, ``site_xpos[0]``), puck xy (``get_body_com("object")``), i.e. ``Pusher2DEnv._get_obs``
+      of jcoreyes/erl railrl/envs/mujoco/pusher2d.py @88f51eb1. The puck velocity is not
+      observed, so ``linearize(coords="obs")`` is undefined.
+    * Action (3): joint torques, [-1, 1] x gear 3 = the authors' ctrlrange [-3, 3], onto which
+      their ``normalize_box`` maps the agent's [-1, 1] (jcoreyes/erl railrl/envs/wrappers.py
+      @88f51eb1).
+    * Goal (4): hand xy and puck xy, ``obs[-4:]`` (``convert_obs_to_goal_states``), goal
+      weights 1 (``goal_dim_weights`` [1, 1, 1, 1], jcoreyes/erl
+      railrl/envs/multitask/pusher2d.py @88f51eb1). Desired goal: hand xy and puck xy
+      independently uniform in [-1, 0] x [-1, 1] (``HandCylinderXYPusher2DEnv.
+      sample_goal_states``: low (-1, -1, -1, -1), high (0, 1, 0, 1)); the red marker is the
+      puck target, the blue one the hand target (``set_goal`` puts the authors' "goal" and
+      "hand_goal" bodies there).
+    * Start (``Pusher2DEnv.reset_model``): joint angles U(-0.1, 0.1) about the model's zero
+      pose, zero velocities, puck uniform in [0.3, 0.8] x [-0.8, -0.3]. The initial
+      puck-to-target distance has mean 1.3113 and standard deviation 0.3792 (exact, from these
+      two boxes). Horizon 100 (``max_path_length = 100`` in get_results.py @88f51eb1 and
+      @bbc6b20b; the thesis's B.1.6 says 50).
+    * Reward: B.1.6's two-stage reward, ``-||hand - puck||``, plus ``2 - ||puck - target||``
+      once ``||hand - puck|| < 0.1``: the reward of the authors' baselines
+      (``CylinderXYPusher2DEnv.compute_her_reward_pytorch``, jcoreyes/erl
+      railrl/envs/multitask/pusher2d.py, and ``Pusher2DEnv._step`` of
+      railrl/envs/multitask/her_pusher_env.py, both @88f51eb1, which test ``<= 0.1``). The
+      base env's own step reward, ``-||hand - puck|| - ||puck - target||``, is not used by
+      any plotted method (TDM computes its own vectorised reward from the goal).
+      The authors evaluate the reward at the state before the step; we evaluate it at the
+      state after it, as every task of this repository does.
+    * Task distance (Fig. 5.2's "final distance to the goal"): the puck-to-target distance in
+      the plane. The authors' ``Final Euclidean distance to goal`` is ``||com(goal) -
+      com(object)||`` in 3-D (their goal marker sits 0.045 below the puck centre, adding at
+      most 0.045, under 0.001 at distances above 1) at the last step's *start*, i.e. after
+      H - 1 actions (``Pusher2DEnv._step`` / ``log_diagnostics``, jcoreyes/erl
+      railrl/envs/mujoco/pusher2d.py @88f51eb1); our ``info["task_distance"]`` after the
+      last step is the planar distance after H actions.
+    """
+
+    HORIZON = 100  # get_results.py @88f51eb1: max_path_length = 100
+    ASSET = "ch5_pusher2d_gripper.xml"
+    CAMERA = {"distance": 3.3, "elevation": -90.0, "azimuth": 90.0, "lookat": [-0.1, 0.0, -0.1]}
+    ARM_NOISE = 0.1  # reset_model: qpos = U(-0.1, 0.1) + init_qpos
+    PUCK_LOW, PUCK_HIGH = (0.3, -0.8), (0.8, -0.3)  # reset_model: obj_pos
+    GOAL_LOW, GOAL_HIGH = (-1.0, -1.0, -1.0, -1.0), (0.0, 1.0, 0.0, 1.0)  # sample_goal_states
+
+    def __init__(self, render_mode: str | None = None) -> None:
+        super().__init__(render_mode=render_mode)
+        self._puck_goal = self.model.body("goal").mocapid[0]
+        self._hand_goal = self.model.body("hand_goal").mocapid[0]
+
+    def scripted_policy(self) -> PushController:
+        """A hand-written pushing policy (:class:`PushController`), for ``python -m common.tasks show --policy
+        scripted``."""
+        return PushController()
+
+    def _reset_task(self) -> None:
+        rng = self.np_random
+        goal = rng.uniform(self.GOAL_LOW, self.GOAL_HIGH)  # the authors set the goal first
+        self.data.qpos[:3] = rng.uniform(-self.ARM_NOISE, self.ARM_NOISE, size=3)
+        self.data.qpos[3:5] = rng.uniform(self.PUCK_LOW, self.PUCK_HIGH)
+        self._set_goal(goal)
+        self.data.mocap_pos[self._hand_goal, :2] = goal[0:2]
+        self.data.mocap_pos[self._puck_goal, :2] = goal[2:4]
+
+
+class PushController:
+    """A hand-written pushing policy for :class:`Pusher2D` (a check of the task's contact physics and the picture
+    of a push; no learner uses it). It moves the hand (inside the U) 0.3 behind the puck on the line from the
+    target, then drives it through the puck towards the target, approaching again when the puck is lost:
+    damped least squares on the hand's Jacobian to joint velocities, a joint-velocity servo with saturated torques.
+    Call :meth:`reset` at each episode's start."""
+
+    BEHIND, CAUGHT, LOST = 0.3, 0.06, 0.35
+
+    def __init__(self) -> None:
+        self.pushing = False
+
+    def reset(self) -> None:
+        self.pushing = False
+
+    def __call__(self, env: Pusher2D) -> np.ndarray:
+        m, d = env.model, env.data
+        hand, puck, target = d.site_xpos[env._hand, :2].copy(), d.qpos[3:5].copy(), env.goal[2:4]
+        dist = np.linalg.norm(target - puck)
+        u = (target - puck) / max(dist, 1e-6)
+        behind = puck - self.BEHIND * u
+        if not self.pushing and np.linalg.norm(hand - behind) < self.CAUGHT:
+            self.pushing = True
+        elif self.pushing and np.linalg.norm(hand - puck) > self.LOST:
+            self.pushing = False
+        aim = puck + 0.1 * u * min(1.0, dist / 0.1) if self.pushing else behind
+        jac = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jac, None, env._hand)
+        J = jac[:2, :3]
+        velocity = np.clip(8.0 * (aim - hand), -1.0, 1.0)
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-2 * np.eye(2), velocity)
+        return np.clip(dq - 0.7 * d.qvel[:3], -1.0, 1.0).astype(np.float32)
+
+
+class Pusher2DPoint(_PlanarPusher):
+    """Our own point-hand pusher: NOT the authors' task (that is ``pusher2d``); kept as
+    ``pusher2d_point`` for the runs made with it. Observation, goal layout and reward as
+    ``pusher2d`` (B.1.6).
+
+    * Model: ``assets/ch5_pusher2d.xml`` (ours; top view, gravity 0, puck on two damped slide
+      joints whose ranges are the table edges +-1.2).
+    * Observation (10): 3 joint angles, 3 joint velocities, hand xy, puck xy.
+      The puck velocity is not observed (as in the thesis), so the
+      observation-space linearization is undefined (``coords="state"`` only).
+    * Action (3): joint torques, [-1, 1] (gears 2, 1.5, 0.5).
+    * Goal (4): hand xy and puck xy; the desired goal puts both at the target
+      (the optimal-control formulation of B.1.6 moves the hand goal with the
+      puck; that is the planner's business). Reward (B.1.6):
+      ``-||hand - puck||``, plus ``2 - ||puck - target||`` once
+      ``||hand - puck|| < 0.1``; the reward reads the target from the puck part
+      of the desired goal.
+    * Start: arm straight along +x with U(-0.1, 0.1) joint noise, zero velocity;
+      puck uniform in [-0.3, 0.3] x [0.4, 0.7]; target uniform in
+      [-0.6, 0.6] x [0.3, 0.8] at least 0.2 from the puck. Horizon 50.
+    """
+
+    HORIZON = 50
+    ASSET = "ch5_pusher2d.xml"
+    CAMERA = {"distance": 2.4, "elevation": -90.0, "azimuth": 90.0, "lookat": [0.0, 0.2, 0.0]}
+
+    def _reset_task(self) -> None:
+        rng = self.np_random
+        puck = rng.uniform((-0.3, 0.4), (0.3, 0.7))
+        while True:  # rejection sampling keeps every draw on np_random
+            target = rng.uniform((-0.6, 0.3), (0.6, 0.8))
+            if np.linalg.norm(target - puck) >= 0.2:
+                break
+        self.data.qpos[:3] = rng.uniform(-0.1, 0.1, size=3)
+        self.data.qpos[3:5] = puck
+        self._set_goal(np.concatenate([target, target]))
+        self.data.mocap_pos[0, :2] = target
 
 
 # ----------------------------------------------------------------------------
@@ -440,10 +567,17 @@ _register(
     description="7-DoF arm reaches random reachable tip targets (5.5 (1), B.1.6)",
 )
 _register(
-    Pusher2D, "pusher2d", horizon=50, obs_dim=10, act_dim=3,
+    Pusher2D, "pusher2d", horizon=100, obs_dim=10, act_dim=3,
     goal_components=("hand_x", "hand_y", "puck_x", "puck_y"), goal_indices=(6, 7, 8, 9), goal_weights=(1.0,) * 4,
-    reward_bounds=(-3.0, 2.0), source="own MJCF assets/ch5_pusher2d.xml",
-    description="3-DoF planar arm pushes a puck to a random target (5.5 (2), B.1.6)",
+    reward_bounds=(-4.0, 2.0),
+    source="own MJCF assets/ch5_pusher2d_gripper.xml (facts of jcoreyes/erl 3link_gripper_push_2d.xml @88f51eb1)",
+    description="3-link arm with a U gripper pushes a puck to a random target, authors' task (5.5 (2), B.1.6)",
+)
+_register(
+    Pusher2DPoint, "pusher2d_point", horizon=50, obs_dim=10, act_dim=3,
+    goal_components=("hand_x", "hand_y", "puck_x", "puck_y"), goal_indices=(6, 7, 8, 9), goal_weights=(1.0,) * 4,
+    reward_bounds=(-3.0, 2.0), source="own MJCF assets/ch5_pusher2d.xml (our own design, not the authors')",
+    description="our point-hand 3-DoF arm pushes a light puck to a near target (not the authors' task)",
 )
 _register(
     CheetahVel, "cheetah_vel", horizon=100, obs_dim=17, act_dim=6,

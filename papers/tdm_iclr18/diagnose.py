@@ -49,7 +49,7 @@ from papers.tdm_iclr18.evaluate import load_tdm_checkpoint
 
 # Groups of goal components per task, for reward-share (the others: one group of all components).
 GROUPS = {"reacher7dof": {"joint angles": range(0, 7), "joint velocities": range(7, 14), "tip xyz": range(14, 17)},
-          "pusher2d": {"hand xy": range(0, 2), "puck xy": range(2, 4)}}
+          **{p: {"hand xy": range(0, 2), "puck xy": range(2, 4)} for p in goals.PUSHERS}}
 
 
 def _replay(arrays: dict) -> Replay:

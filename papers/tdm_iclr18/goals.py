@@ -33,7 +33,10 @@ from common.config import ConfigError
 PLANNERS = ("task_goal", "reacher_free", "pusher_stages")
 
 # B.1.6: "For the simulated and pushing tasks, we use (5.8) and for the other tasks we use (5.9)".
-_EQ_5_8 = {"reacher7dof": "reacher_free", "pusher2d": "pusher_stages"}
+# The two pushers (the authors' ``pusher2d`` and our earlier point-hand ``pusher2d_point``) share the 10-D
+# observation, the goal layout (hand xy, puck xy) and B.1.6's reward.
+PUSHERS = ("pusher2d", "pusher2d_point")
+_EQ_5_8 = {"reacher7dof": "reacher_free", **{p: "pusher_stages" for p in PUSHERS}}
 
 
 @dataclass(frozen=True)
@@ -124,7 +127,7 @@ def task_reward(task: str):
     """``r_c(achieved_goal, desired_goal)`` of ``task`` in JAX: ``compute_reward`` of common/tasks/ch5.py."""
     if task == "reacher7dof":  # B.1.6: negative Euclidean tip-to-target distance
         return lambda ag, dg: -_euclid(ag[..., 14:17], dg[..., 14:17])
-    if task == "pusher2d":  # B.1.6: -||hand - puck||, + 2 - ||puck - target|| once within 0.1
+    if task in PUSHERS:  # B.1.6: -||hand - puck||, + 2 - ||puck - target|| once within 0.1
         def pusher(ag, dg):
             reach = _euclid(ag[..., 0:2], ag[..., 2:4])
             return -reach + jnp.where(reach < 0.1, 2.0 - _euclid(ag[..., 2:4], dg[..., 2:4]), 0.0)
@@ -140,7 +143,7 @@ def task_distance(task: str):
     (Fig. 5.2's "distance to the goal": tip-to-target, puck-to-target, else the weighted L1)."""
     if task == "reacher7dof":
         return lambda ag, dg: _euclid(ag[..., 14:17], dg[..., 14:17])
-    if task == "pusher2d":
+    if task in PUSHERS:
         return lambda ag, dg: _euclid(ag[..., 2:4], dg[..., 2:4])
     if task in ("cheetah_vel", "ant_pos", "ant_posvel"):
         r = task_reward(task)

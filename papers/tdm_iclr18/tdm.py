@@ -98,7 +98,8 @@ class TDM:
 
     def f(self, critic, x, action) -> jax.Array:
         """The goal-conditioned model f(s, a, g, tau) (the critic network's raw output)."""
-        return mlp_apply(critic, self.net_input(x), extra=action, extra_at=self.cfg.critic_action_layer)
+        return mlp_apply(critic, self.net_input(x), extra=action, extra_at=self.cfg.critic_action_layer,
+                         activation=ddpg.ACTIVATIONS[self.cfg.critic_activation])
 
     def policy(self, actor, x) -> jax.Array:
         """pi(s, g, tau) in [-1, 1]^act_dim: DDPG's policy network on ``x = [s | g | tau]``."""

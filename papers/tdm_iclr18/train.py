@@ -1,9 +1,10 @@
 """Chapter 5 (Temporal Difference Models) entry point: one (task, method, seed) run, or a named grid.
 
 With no arguments it is the repository's main job (``make demo``): TDM on the 7-DoF reacher,
-seed 0, the ``local`` budget (the authors' reacher run: 10,000 env steps at I = 25, Eq. 5.9; README
-"Departures"), with progress lines, into ``runs/tdm_iclr18/single/reacher7dof/tdm/seed0`` (config, metrics.csv, checkpoints,
-curve.png: final distance to the goal and return against env steps).
+seed 0, the ``local`` budget (10,000 env steps) in the ``iclr2018`` configuration, the authors' plotted reacher
+run of Fig. 5.2a (tau_max 15, reward scale 1, I = 25, batch 64, softplus critic, a 0.001 soft target step after every
+update; README "Configurations"), with progress lines, into ``runs/tdm_iclr18/single/reacher7dof/tdm/seed0``
+(config, metrics.csv, checkpoints, curve.png: final distance to the goal and return against env steps).
 
     python papers/tdm_iclr18/train.py                                       # the main job
     python papers/tdm_iclr18/train.py --task pusher2d --method model_based --seed 1
@@ -12,7 +13,8 @@ curve.png: final distance to the goal and return against env steps).
     python papers/tdm_iclr18/train.py --experiment fig_5_2 --budget local --workers 2
     python -m common.report fig_5_2 --out papers/tdm_iclr18/results         # tables and plots
 
-Methods: ``tdm`` (Algorithm 4 on DDPG; per-task presets in hparams.TASK_PRESETS), ``ddpg`` (dense
+Methods: ``tdm`` (Algorithm 4 on DDPG in the default configuration; ``tdm_iclr2018``, ``tdm_rlkit`` and
+``tdm_thesis`` name each of hparams.CONFIGURATIONS), ``ddpg`` (dense
 task reward, preset ch5), ``model_based`` (B.1.4), ``her`` and ``ddpg_sparse`` (sparse reward,
 B.1.3). ``--tdm.*``, ``--ddpg.*`` (the DDPG base learner of tdm / her / ddpg_sparse, or the DDPG
 baseline), ``--mb.*``, ``--her.*`` and ``--loop.*`` override single fields (a flag of a group the method
@@ -30,7 +32,7 @@ from pathlib import Path
 from common import methods, runs, sweep
 from common.config import ConfigError, check_replay_capacity
 from common.train import ChapterCLI, RunArgs, method_args, pre_parse, print_summary, run_single
-from papers.tdm_iclr18.experiments import EXPERIMENTS, METHODS, TASKS, single_run_overrides
+from papers.tdm_iclr18.experiments import EXPERIMENTS, METHODS, RUN_TASKS, single_run_overrides
 
 PROG = "python papers/tdm_iclr18/train.py"
 BUDGETS = tuple(EXPERIMENTS["fig_5_2"].grids)  # a single run's settings are fig_5_2's cell (single_run_overrides)
@@ -42,7 +44,8 @@ class Args(RunArgs):
     """Chapter 5 (TDM): one run of a method of experiments.METHODS; the config groups are the method's own."""
 
     task: str = "reacher7dof"
-    """One of the five chapter-5 tasks: reacher7dof, pusher2d, cheetah_vel, ant_pos, ant_posvel."""
+    """One of the five chapter-5 tasks: reacher7dof, pusher2d, cheetah_vel, ant_pos, ant_posvel (or pusher2d_point, our
+    earlier point-hand pusher, not the authors' task)."""
     method: str = "tdm"
     """tdm, ddpg, model_based, her, ddpg_sparse, or a TDM ablation (tdm_scalar, tdm_tau<k>, tdm_I<k>)."""
     budget: str = "local"
@@ -58,8 +61,8 @@ def _defaults(argv: list[str]):
     budget (the budget's loop; for tdm its I and Eq. 5.8 candidates, for model_based its smoke sizes)."""
     known = pre_parse(argv, Args)
     m = methods.lookup(METHODS, known.method, "chapter-5")
-    if known.task not in TASKS:
-        raise ConfigError(f"unknown chapter-5 task {known.task!r}; known: {list(TASKS)}")
+    if known.task not in RUN_TASKS:
+        raise ConfigError(f"unknown chapter-5 task {known.task!r}; known: {list(RUN_TASKS)}")
     if known.budget not in BUDGETS:
         raise ConfigError(f"unknown budget {known.budget!r}; known: {list(BUDGETS)}")
     configs = m.resolve(known.task, methods.group_overrides(single_run_overrides(known.budget, known.method)))
