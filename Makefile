@@ -21,9 +21,13 @@ demo: $(STAMP)
 
 ## verify: the whole test suite, then its pins and learning tests again under XLA's SSE4.2 code (another
 ## CPU's rounding: a pin or margin that holds on one CPU model only fails here). This is what .ci/run runs.
+## Both passes run on two pytest-xdist workers, each on a core of its own with the processes it starts; the
+## tests that must share a worker (a local Ray instance, a module's compiled code and fixtures) are grouped
+## by verify/conftest.py. `make verify XDIST=` runs them in one process.
+XDIST ?= -n 2 --dist loadgroup --no-loadscope-reorder
 verify: $(STAMP)
-	$(BIN)/python -m pytest verify
-	VERIFY_ISA=SSE4_2 $(BIN)/python -m pytest verify -m portable
+	$(BIN)/python -m pytest $(XDIST) verify
+	VERIFY_ISA=SSE4_2 $(BIN)/python -m pytest $(XDIST) verify -m portable
 
 ## bench: speed of the training loop, the updates and the tasks against raw mj_step and matmul rates
 bench: $(STAMP)

@@ -1,4 +1,4 @@
-"""A Python API for notebooks: train one run, load a run's policy, evaluate it (DESIGN.md "API").
+"""A Python API for notebooks: train one run, load a run's policy, evaluate it.
 
     from common import api
     res = api.train("naf", "cartpole", seed=0, budget="smoke")    # into a temporary folder

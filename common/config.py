@@ -1,4 +1,4 @@
-"""Hyperparameters as data: frozen dataclasses validated at construction (DESIGN.md "Adopt" 1).
+"""Hyperparameters as data: frozen dataclasses validated at construction.
 
 A field declared with :func:`hp` carries its allowed range or choices; :func:`validate` (called
 from ``__post_init__``) checks every field's type and range and raises :class:`ConfigError`
@@ -90,10 +90,6 @@ def replace(cfg: Any, overrides: Mapping[str, Any]) -> Any:
     if unknown:
         raise ConfigError(f"{type(cfg).__name__} has no field(s) {unknown}; known fields: {sorted(names)}")
     return dataclasses.replace(cfg, **overrides)
-
-
-def to_dict(cfg: Any) -> dict:
-    return dataclasses.asdict(cfg)
 
 
 # ----------------------------------------------------------------------------- command-line checks

@@ -91,19 +91,19 @@ class DDPGConfig:
 PRESETS: dict[str, dict] = {
     "ddpg_paper": {},
     # Thesis 3.3: "two layers of 200 ReLU ... the Q-function and policy in DDPG"; I = 5 for DDPG too.
-    # No critic weight decay: the author's rllab++ DDPG has none (REFERENCE.md); with the DDPG
+    # No critic weight decay: the author's rllab++ DDPG (rlbayes/rllabplusplus) has none; with the DDPG
     # paper's 1e-2 and the small returns of the Table 3.1 tasks (cartpole ~ -2) the decay term
     # outweighs the TD gradient (papers/naf_icml16/README.md: DDPG stayed at the random level).
     "ch3": {"actor_hidden": (200, 200), "critic_hidden": (200, 200), "updates_per_step": 5,
             "critic_weight_decay": 0.0},
     # Thesis A.4.1: deterministic 100-50 tanh policy with tanh output, 100-100 ReLU critic, batch 64,
     # tau 0.001; critic Adam lr 1e-4 (HalfCheetah/Ant/Humanoid; 1e-3 Walker2d: override per task).
-    # REFERENCE.md (rllab++ DDPG): OU sigma 0.3, actor lr 1e-3, no weight decay.
+    # rllab++'s DDPG (rlbayes/rllabplusplus, the author's code): OU sigma 0.3, actor lr 1e-3, no weight decay.
     "ch4": {"actor_hidden": (100, 50), "actor_activation": "tanh", "critic_hidden": (100, 100),
             "critic_lr": 1e-4, "actor_lr": 1e-3, "critic_weight_decay": 0.0, "noise_sigma": 0.3},
     # Thesis B.1.3: 2x300 ReLU, batch 128, polyak 0.999 (tau 0.001), Adam defaults but lr (no decay);
-    # lrs from {1e-4, 1e-3}: rlkit's DDPG uses policy 1e-4, qf 1e-3 (REFERENCE.md). rlkit's critic
-    # concatenates the action at the input and its examples use OU theta 0.1 sigma 0.1 (REFERENCE.md).
+    # lrs from {1e-4, 1e-3}: rlkit v0.1.2's DDPG uses policy 1e-4, qf 1e-3. rlkit's critic
+    # concatenates the action at the input and its TDM examples use OU theta 0.1 sigma 0.1 (rlkit/torch/tdm).
     "ch5": {"actor_hidden": (300, 300), "critic_hidden": (300, 300), "batch_size": 128,
             "critic_weight_decay": 0.0, "critic_action_layer": 0, "noise_theta": 0.1, "noise_sigma": 0.1},
     # CleanRL ddpg_continuous_action_jax.py defaults (the speed reference of `make bench`):
@@ -332,9 +332,6 @@ class DDPG:
 
     def actor_loss(self, *args):
         return actor_loss(self.cfg, *args)
-
-    def _opts(self):
-        return optimizers(self.cfg)
 
     def episode_start(self, state: DDPGState) -> DDPGState:
         return episode_start(state)

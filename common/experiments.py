@@ -76,7 +76,7 @@ _INVPENDULUM = {
     "smoke": Grid(("InvertedPendulum-v5",), ("ddpg",), (0,), overrides={
         "preset": "cleanrl", "loop.total_steps": 1_500, "loop.learning_starts": 500, "loop.eval_every": 500,
         "loop.eval_episodes": 2, "loop.checkpoint_every": 500, "loop.progress_every_s": 0.0}),
-    "local": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2, 3, 4), overrides={  # issue 15: 5 seeds
+    "local": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2, 3, 4), overrides={  # local verdicts need intervals over at least 5 seeds
         "preset": "cleanrl", "loop.total_steps": 50_000, **_LOCAL_LOOP}),
     "paper": Grid(("InvertedPendulum-v5",), ("ddpg",), (0, 1, 2, 3, 4), overrides={
         "preset": "cleanrl", "loop.total_steps": 1_000_000, "loop.eval_every": 5_000}),

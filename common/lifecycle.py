@@ -1,4 +1,4 @@
-"""One run's lifecycle, the bookkeeping every training loop shares (issue 19).
+"""One run's lifecycle, the bookkeeping every training loop shares.
 
     life = Lifecycle.open(run_dir, record, columns, resume=..., total=..., progress_every_s=..., name=...)
     if life.finished is not None: return life.finished         # a done run: its last metrics row
@@ -21,7 +21,6 @@ back by :meth:`Checkpoint.tree` against a template.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -34,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from common import runs
+from common.text import hms
 
 
 class DivergedError(RuntimeError):
@@ -54,14 +54,6 @@ def all_finite(tree: Any) -> bool:
                if np.issubdtype(np.asarray(x).dtype, np.floating))
 
 
-def hms(s: float) -> str:
-    """Seconds as ``h:mm:ss`` (``?`` when not finite)."""
-    if not math.isfinite(s):
-        return "?"
-    s = int(s)
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
-
-
 def say(name: str, msg: str) -> None:
     """A progress line on stderr, prefixed by the run's name."""
     print(f"[{name}] {msg}" if name else msg, file=sys.stderr, flush=True)
@@ -77,7 +69,12 @@ def check_resume(run_dir: str | Path, resume: bool) -> None:
 def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> dict | None:
     """Start or continue the run in ``run_dir``: the last metrics row if it is already done, else
     ``None`` after writing config.json (``record``; a resumed run must have the same one), meta.json
-    (versions, git state, machine and ``meta``) and the "running" status."""
+    (versions, git state, machine and ``meta``) and the "running" status.
+
+    Every refusal comes before anything is written, so a refused run leaves its folder byte for byte as
+    it was: no resume asked for, a config that differs, a damaged status.json or meta.json, and a newest
+    checkpoint that does not verify (it is loaded here, and again by :meth:`Lifecycle.restore`), a done run's
+    final one included."""
     run_dir = Path(run_dir)
     record = runs.read_json_text(runs.json_text(record))
     status = runs.read_status(run_dir)
@@ -91,9 +88,15 @@ def open_run(run_dir: Path, record: dict, resume: bool, meta: dict | None) -> di
             raise RunExistsError(f"{run_dir} holds a run with a different config (differs in {diff}); "
                                  "use another folder or the same settings")
         if status and status["state"] == "done":
+            # a done run is not trained again, but its final checkpoint is what `evaluate` and `load_policy` load:
+            # it is verified here too, so that a corrupt one is reported now (CheckpointError naming the file)
+            runs.latest_checkpoint(run_dir / "checkpoints")
             log = runs.MetricsLog(run_dir / "metrics.csv", [])
             log.load()
             return log.rows[-1] if log.rows else {}
+        if (run_dir / "meta.json").exists():
+            runs.read_run_json(run_dir / "meta.json")  # damaged: refused here, not after config.json is rewritten
+        runs.latest_checkpoint(run_dir / "checkpoints")  # a corrupt one: CheckpointError, the folder untouched
     runs.atomic_write_json(run_dir / "config.json", record)
     runs.write_meta(run_dir, task=record.get("task"), method=record.get("method"), budget=record.get("budget"),
                     **(meta or {}))

@@ -7,7 +7,7 @@ functions over its own state pytree. The loop owns everything else: the environm
 device-resident replay ring, the PRNG key for minibatch sampling, evaluation, metrics,
 checkpoints, resume and the NaN guard.
 
-Performance (DESIGN.md "Performance model"): within an episode one compiled call per env step
+Performance: within an episode one compiled call per env step
 stores the transition, runs the I updates as a ``lax.scan`` with minibatch sampling inside, and
 computes the next action; the carry (agent state + replay) is donated so the buffer is updated
 in place. At episode boundaries the store/update and the first action of the next episode are
@@ -44,7 +44,7 @@ class LoopConfig:
 
     total_steps: int = hp(1_000_000, lo=1)  # env steps of the run (budgets override this)
     replay_capacity: int = hp(1_000_000, lo=1)  # DDPG paper supp. 7 and thesis B.1.3: 1e6 transitions
-    learning_starts: int = hp(10_000, lo=0)  # updates start once this many transitions are stored (rllab++ "min pool 10,000", REFERENCE.md)
+    learning_starts: int = hp(10_000, lo=0)  # updates start once this many transitions are stored (rllab++ NAF "min pool 10,000")
     random_steps: int = hp(0, lo=0)  # uniform-random actions for the first steps (0: policy + noise from the start, DDPG paper)
     eval_every: int = hp(5_000, lo=1)  # env steps between evaluations (ours: the thesis gives no protocol)
     eval_episodes: int = hp(10, lo=1)  # test episodes per evaluation (ours); deterministic, as the DDPG paper tests without noise

@@ -1,4 +1,4 @@
-"""Run records: folders, metadata, metric logs, checkpoints, resume (DESIGN.md "Everything a run did is on disk").
+"""Run records: folders, metadata, metric logs, checkpoints, resume (everything a run did is on disk).
 
 A run folder is ``runs/<paper>/<experiment>/<task>/<method>/seed<k>/`` and holds
 
@@ -90,20 +90,35 @@ _UMASK = _process_umask()  # read once: os.umask can only be read by setting it
 
 # ----------------------------------------------------------------------------- atomic files
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
+    """Write ``data`` to ``path`` atomically (temp file + fsync + rename).
+
+    An OSError names ``path`` (its ``filename``), so that a full disk (ENOSPC, which ``write`` and ``fsync``
+    raise without a file name) or any other write error is reported with the file it could not write."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; a run file gets the process umask like open() would
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.errno is not None and _names_tmp_or(e.filename, tmp, path):
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e  # (the subclass follows errno)
         raise
+
+
+def _names_tmp_or(filename: Any, tmp: str | None, path: Path) -> bool:
+    """Whether an OSError's ``filename`` is none, ``path`` or one of its temp files (what a reader should see as ``path``)."""
+    if filename is None or str(filename) in (tmp, str(path)):
+        return True
+    name = Path(str(filename))
+    return name.parent == path.parent and name.name.startswith(f".{path.name}.") and name.name.endswith(".tmp")
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 100) -> None:

@@ -1,4 +1,4 @@
-"""Statistics over seeds and tasks for verdicts that carry weight (tracker issue 15).
+"""Statistics over seeds and tasks: the reports' summaries and the verdicts of the claims ledger.
 
 Two kinds of interval, each from one function here:
 
@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.stats
@@ -53,7 +54,7 @@ N_STRATIFIED = 50_000
 N_PROFILE = 2_000
 """Resamples of performance-profile bands (rliable's ``create_performance_profile`` default)."""
 MIN_SEEDS = 5
-"""Tables built from fewer seeds per cell carry a warning (issue 15)."""
+"""Tables built from fewer seeds per cell carry a warning."""
 
 # seaborn's "colorblind" palette, which rliable's plots use (written out: seaborn is not a dependency)
 COLORBLIND = ("#0173b2", "#de8f05", "#029e73", "#d55e00", "#cc78bc", "#ca9161", "#fbafe4", "#949494",
@@ -306,3 +307,101 @@ def t_mean_interval(mean: float, std: float, n: int, confidence: float = CONFIDE
         return mean, math.nan, math.nan
     h = float(scipy.stats.t.ppf(0.5 + confidence / 2.0, n - 1)) * std / math.sqrt(n)
     return mean, mean - h, mean + h
+
+# ----------------------------------------------------------------------------- percentile bootstrap of a report
+# The reports' summary tables (mean, std and a percentile interval per cell) use these; the verdicts use BCa above.
+
+
+def bootstrap_means(x: np.ndarray, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> np.ndarray:
+    """Means of ``n_resamples`` resamples (with replacement) of the rows of ``x``.
+
+    ``x`` has shape ``[n, ...]`` (one row per seed); the result has shape ``[n_resamples, ...]``.
+    Each resample is drawn as multinomial counts of the ``n`` rows, which is the same
+    distribution as drawing ``n`` row indices with replacement.
+    """
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    if n < 1:
+        raise ValueError("bootstrap needs at least one sample")
+    counts = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=n_resamples)
+    return np.tensordot(counts / n, x, axes=(1, 0))
+
+
+def bootstrap_ci(x: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray] | None = None, *,
+                 n_resamples: int = N_RESAMPLES, confidence: float = CONFIDENCE,
+                 seed: int = SEED) -> tuple[Any, Any]:
+    """Percentile bootstrap confidence interval over the rows (seeds) of ``x``.
+
+    ``statistic`` maps the resampled seed means, shape ``[n_resamples, ...]``, to the statistic
+    per resample (default: the means themselves, i.e. the CI of the mean, pointwise for a
+    ``[seeds, T]`` curve array). Returns ``(low, high)`` (floats, or arrays for curves). With one
+    seed the interval collapses to the value; NaN rows are dropped.
+    """
+    x = np.asarray(x, float)
+    x = x[~np.isnan(x).reshape(x.shape[0], -1).any(axis=1)] if x.size else x
+    if x.shape[0] == 0:
+        return math.nan, math.nan
+    draws = bootstrap_means(x, n_resamples, seed)
+    if statistic is not None:
+        draws = statistic(draws)
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(draws, [alpha, 1.0 - alpha], axis=0)
+    return (float(lo), float(hi)) if np.ndim(lo) == 0 else (lo, hi)
+
+
+def sample_std(x: np.ndarray) -> float:
+    """Standard deviation over seeds with ``ddof=1``; NaN for fewer than two seeds."""
+    x = np.asarray(x, float)
+    x = x[~np.isnan(x)]
+    return float(np.std(x, ddof=1)) if x.size > 1 else math.nan
+
+
+# ----------------------------------------------------------------------------- the peak of a seed-averaged curve
+
+
+def _peak_statistic(curves: Sequence[np.ndarray], combine: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+    """A vectorized statistic of resampled seed indices: each method's ``max_t mean_seeds Y[idx]``, combined.
+
+    ``idx`` of shape ``(..., n)`` (the resampled seeds of a ``[n, T]`` curve matrix) gives ``Y[idx]``
+    of shape ``(..., n, T)``; its mean over seeds is the resample's mean curve, whose maximum over
+    evaluations is its peak, re-picked in every resample.
+    """
+    mats = [np.asarray(y, float) for y in curves]
+
+    def statistic(*idx: np.ndarray, axis: int = -1) -> np.ndarray:
+        peaks = [y[np.moveaxis(np.asarray(i), axis, -1).astype(int)].mean(axis=-2).max(axis=-1)
+                 for y, i in zip(mats, idx, strict=True)]
+        return combine(*peaks)
+
+    return statistic
+
+
+def _check_curves(*curves: np.ndarray) -> None:
+    for y in curves:
+        y = np.asarray(y, float)
+        if y.ndim != 2 or y.shape[0] < 1 or y.shape[1] < 1 or np.isnan(y).any():
+            raise ValueError(f"curves must be [seeds >= 1, T >= 1] without NaN, got shape {y.shape}")
+
+
+def peak_interval(curves: np.ndarray, **kw) -> tuple[float, float, float, str]:
+    """``max_t mean(curves[:, t])`` (Table 4.2's measure) with a BCa interval over seeds, peak re-picked per resample.
+
+    ``curves`` is ``[seeds, T]`` (aligned, as ``common.report.align_curves`` returns). The resampled
+    data are the seed indices (:func:`bca_interval`), so each resample averages its seeds' curves and
+    takes that mean curve's own maximum.
+    """
+    _check_curves(curves)
+    n = np.asarray(curves).shape[0]
+    return bca_interval((np.arange(n, dtype=float),), _peak_statistic((curves,), lambda p: p), **kw)
+
+
+def peak_difference_interval(curves_a: np.ndarray, curves_b: np.ndarray, **kw) -> tuple[float, float, float, str]:
+    """``max_t mean_a(t) - max_t mean_b(t)`` with a BCa interval that re-picks each method's peak per resample.
+
+    The two methods' seeds are resampled independently; the point is the difference of the full
+    data's peaks. Compare the value of each seed at the full data's peak evaluation, which fixes the
+    evaluation and so leaves out the uncertainty of where the peak is.
+    """
+    _check_curves(curves_a, curves_b)
+    ia, ib = (np.arange(np.asarray(c).shape[0], dtype=float) for c in (curves_a, curves_b))
+    return bca_interval((ia, ib), _peak_statistic((curves_a, curves_b), lambda pa, pb: pa - pb), **kw)

@@ -77,6 +77,42 @@ def _defaults(argv: list[str], experiment: Experiment) -> Args:
                 loop=replace(LoopConfig(), loop))
 
 
+
+def _first_line(event: object) -> None:
+    """Print the one line that matters before tyro's box of a rejected command line.
+
+    tyro 1.0.16 (pinned) calls this hook just before it prints its error box and exits 2; the hook API
+    (``tyro._errors.on_parse_error``) is tyro's experimental one, so a tyro upgrade must recheck it."""
+    def name(arg: object) -> str:
+        try:
+            return arg.display_name()  # type: ignore[attr-defined]
+        except Exception:  # noqa: BLE001 - an unknown tyro internal: fall back to its text
+            return str(arg)
+
+    kind = type(event).__name__
+    if kind == "InstantiationFailure":
+        arg = getattr(event, "argument", None)
+        msg = (f"{name(arg)}: " if arg is not None else "") + " ".join(str(event.message).split())
+    elif kind == "BadValue":
+        msg = f"{name(event.argument)} {event.offending_value!r}: {' '.join(str(event.reason).split())}"
+    elif kind == "InvalidChoice":
+        msg = f"{name(event.argument)} {event.value!r} is not one of {', '.join(event.choices)}"
+    elif kind == "UnrecognizedArgs":
+        msg = f"unrecognized arguments: {' '.join(event.tokens)}"
+    elif kind == "MissingArgs":
+        msg = "missing: " + ", ".join(name(a.arg) for a in event.missing_arguments)
+    else:
+        msg = f"the command line was rejected ({kind})"
+    print(f"error: {msg} (--help lists every flag)", file=sys.stderr)
+
+
+def _cli(cls: type, **kw: Any) -> Any:
+    """``tyro.cli`` with :func:`_first_line` printed first on a parse error."""
+    from tyro._errors import on_parse_error
+
+    with on_parse_error(_first_line):
+        return tyro.cli(cls, **kw)
+
 def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
          prog: str = "python -m common.train", description: str = __doc__) -> int:
     """Parse ``argv`` and run one DDPG cell of ``experiment``; user errors print one line, exit 2."""
@@ -85,7 +121,7 @@ def main(argv: list[str] | None = None, experiment: Experiment = EXPERIMENT,
 
 
 def _main(argv: list[str], experiment: Experiment, prog: str, description: str) -> int:
-    args = tyro.cli(Args, default=_defaults(argv, experiment), args=argv, prog=prog, description=description)
+    args = _cli(Args, default=_defaults(argv, experiment), args=argv, prog=prog, description=description)
     check_seed(args.seed)
     check_replay_capacity(args.loop.replay_capacity, args.agent.batch_size, "--agent.batch-size")
     run_dir = runs.run_dir(args.runs_root, experiment.paper, experiment.name, args.task, "ddpg", args.seed)
@@ -153,7 +189,7 @@ def parse_method_cli(argv: list[str], defaults: Callable[[list[str]], tuple[Any,
     groups = tuple(m.configs(default.task))
     if not any(a == "--experiment" or a.startswith("--experiment=") for a in argv):
         check_flag_groups(argv, groups, all_groups, m.name)
-    return m, tyro.cli(type(default), default=default, args=argv, prog=prog, description=description), groups
+    return m, _cli(type(default), default=default, args=argv, prog=prog, description=description), groups
 
 
 @dataclass(frozen=True)

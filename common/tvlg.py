@@ -53,7 +53,7 @@ class TVLGConfig:
     prior_max_clusters: int = hp(50, lo=2)
     prior_strength: float = hp(1.0, lo=0.0)
     prior_iterations: int = hp(100, lo=1)
-    # Ours, off by default (issue 17): fit on the last `pool_episodes` real episodes instead of the refit window's n
+    # Ours, off by default: fit on the last `pool_episodes` real episodes instead of the refit window's n
     # (0, the thesis's 3.2.3: "Every n episodes, we refit ... We use n = 5"); more samples per time step than n = 5
     # give the per-step covariance of [s; a] full rank.
     pool_episodes: int = hp(0, lo=0)

@@ -1,8 +1,7 @@
 """Speed benchmark of the off-policy stack (``make bench`` = ``python -m verify.bench``).
 
 A benchmark, not a test: nothing here asserts a timing, and pytest does not collect this file.
-Following DESIGN.md "Performance model", every rate is printed beside a baseline measured in the
-same run on the same machine:
+Every rate is printed beside a baseline measured in the same run on the same machine:
 
 1. ``loop``   DDPG on HalfCheetah-v5 (presets ``ch5`` and ``cleanrl``): env steps/s of the full
               training loop (:func:`common.loop.run`) after learning starts, the compiled update
@@ -12,7 +11,7 @@ same run on the same machine:
               of ``(batch x H) @ (H x H)`` products (and 4 independent chains, which the cores
               can run side by side), timed in rounds interleaved with the update kernels so that
               their ratio (the kernel's share) sees the same machine load.
-3. (with ``cleanrl``) the issue-2 speed targets: >= 1.8x the env steps/s of CleanRL's JAX DDPG
+3. (with ``cleanrl``) the speed targets: >= 1.8x the env steps/s of CleanRL's JAX DDPG
               script, and an update kernel at >= 80% of the matmul throughput; and what fusing
               the updates of k env steps (``LoopConfig(update_every=k)``) buys.
 4. ``tasks``  every registered task: env steps/s beside the raw ``mj_step`` rate of its model.
@@ -80,10 +79,10 @@ TASK = "HalfCheetah-v5"
 PRESETS = ("ch5", "cleanrl")
 SECTIONS = ("loop", "matmul", "tasks", "ch3", "ch5", "ch4", "ch3mb", "ilqg")
 # CleanRL's ddpg_continuous_action_jax.py on HalfCheetah, its default settings, 2 cores of this
-# machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run; issue 2).
+# machine: 214-240 env steps/s after learning starts (measured earlier, in a separate run).
 CLEANRL_REF_SPS = (214.0, 240.0)
-TARGET_SPEEDUP = 1.8  # issue 2 item 9: >= 1.8x CleanRL's env steps/s (checked against the faster 240)
-TARGET_MATMUL_SHARE = 0.80  # issue 2 item 9: update kernel >= 80% of the small-matrix matmul throughput
+TARGET_SPEEDUP = 1.8  # the speed target: >= 1.8x CleanRL's env steps/s (checked against the faster 240)
+TARGET_MATMUL_SHARE = 0.80  # the speed target: update kernel >= 80% of the small-matrix matmul throughput
 LARGE_MATMUL = (1024, 1024)  # a large product, for scale: near the machine's peak matmul rate
 PARALLEL = 4  # independent chains in the "throughput" variant of the matmul chain
 

@@ -2,7 +2,7 @@
 
 ``verify/test_loop.py``, ``test_naf_train.py`` and ``test_qprop_train.py`` assert that a learner
 got better on a real task. A short run's curve differs between CPU models (float rounding in XLA's
-kernels, amplified by training: issue 20), so each assertion uses a statistic that is robust to
+kernels, amplified by training), so each assertion uses a statistic that is robust to
 that (the best of the last k evaluations, a mean over the last iterations) and a threshold set
 from this measurement: every case below, for 5 seeds, under this CPU's own instruction set and
 under XLA's SSE4.2 code (``--xla_cpu_max_isa=SSE4_2``, what an older or different CPU runs).

@@ -1,4 +1,4 @@
-"""Pins that hold on any x86-64 CPU, and the measurement of their tolerance (issue 20).
+"""Pins that hold on any x86-64 CPU, and the measurement of their tolerance.
 
 A whole short training curve cannot be pinned across CPU models: XLA's kernels round differently
 on each instruction set and training amplifies the difference (a 6,000-step DDPG curve on

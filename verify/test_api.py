@@ -100,7 +100,7 @@ def test_find_cell():
     exp, cell = api.find_cell("tdm", "ant_pos", "smoke")  # fig_5_2's smoke settings hold for every task
     assert exp.paper == "tdm_iclr18" and cell.task == "ant_pos" and dict(cell.overrides)["tdm.goal_candidates"] == 64
     assert api.find_cell("naf", "reacher_single", "smoke")[0].name == "fig_3_4"
-    assert api.find_cell("naf-bneval", "reacher_single", "smoke")[0].name == "diag_bn"  # issue 17's readings
+    assert api.find_cell("naf-bneval", "reacher_single", "smoke")[0].name == "diag_bn"  # the batch-norm readings
     with pytest.raises(sweep.SweepError, match="different settings"):  # common's cleanrl DDPG vs chapter 5's
         api.find_cell("ddpg", "Hopper-v5", "smoke")
     assert api.find_cell("ddpg", "Hopper-v5", "smoke", experiment="ddpg_invpendulum")[0].name == "ddpg_invpendulum"

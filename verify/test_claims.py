@@ -1,5 +1,6 @@
-"""common.claims (the ledger) and issue 15's per-run metrics: the verdict function on constructed cases,
-seed recovery from summaries, censoring, the ledger's names, byte-for-byte regeneration of the tables."""
+"""common.claims (the ledger) and the per-run metrics: the verdict function on constructed cases, seed
+recovery from summaries, censoring, Table 4.2's peak re-picked per resample, the README's counts, the
+ledger's names, byte-for-byte regeneration of the tables, and CLAIMS.md prose that quotes the rows."""
 
 from __future__ import annotations
 
@@ -201,6 +202,181 @@ def test_malformed_ledgers_fail_with_the_key(tmp_path):
         claims.replace_block("no markers here", "x", tmp_path / "CLAIMS.md")
 
 
+# ----------------------------------------------------------------------------- Table 4.2's peak, re-picked per resample
+
+# Two methods whose seeds peak at different evaluations: A's seed-mean curve peaks at the 3rd
+# evaluation (A's seeds 0-1 peak at the 2nd, 2-4 at the 4th), B's at the 2nd.
+PEAK_A = np.array([[0.0, 9.0, 6.0, 1.0], [0.0, 8.0, 6.0, 2.0], [0.0, 2.0, 6.5, 9.0], [0.0, 1.0, 6.5, 8.0],
+                   [0.0, 2.0, 6.0, 9.5]])
+PEAK_B = np.array([[0.0, 6.0, 5.0, 1.0], [0.0, 5.5, 5.0, 2.0], [0.0, 5.0, 4.5, 3.0], [0.0, 4.0, 5.5, 2.0],
+                   [0.0, 6.5, 4.0, 3.0]])
+
+
+def _write_peak_results(results: Path, with_curves: bool) -> None:
+    """table_4_2's per-seed CSV (each seed's value at its cell's full-data peak, as common.report writes
+    it) and, if asked, its curves CSV, for PEAK_A and PEAK_B on HalfCheetah-v5."""
+    with open(results / "table_4_2_seeds.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, report.SEED_COLUMNS)
+        w.writeheader()
+        for m, y in (("A", PEAK_A), ("B", PEAK_B)):
+            peak = int(np.argmax(y.mean(axis=0)))
+            for seed in range(y.shape[0]):
+                w.writerow({"experiment": "table_4_2", "budget": "local", "task": "HalfCheetah-v5", "method": m,
+                            "seed": seed, "max_average_return": y[seed, peak]})
+    if with_curves:
+        lines = [",".join(report.CURVE_COLUMNS)]
+        for m, y in (("A", PEAK_A), ("B", PEAK_B)):
+            for seed in range(y.shape[0]):
+                lines += [f"local,HalfCheetah-v5,{m},{seed},{1000.0 * (t + 1) + seed},{t + 1},{v}"
+                          for t, v in enumerate(y[seed])]
+        (results / "table_4_2_curves.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_peak_difference_interval_re_picks_each_methods_peak():
+    point, lo, hi, how = stats.peak_difference_interval(PEAK_A, PEAK_B)
+    assert point == pytest.approx(PEAK_A.mean(0).max() - PEAK_B.mean(0).max()) and how == "BCa"
+    # the statistic of one resample, by hand: A's seeds (0, 0, 1, 3, 3) peak at the 2nd evaluation
+    stat = stats._peak_statistic((PEAK_A, PEAK_B), lambda pa, pb: pa - pb)
+    ia, ib = np.array([[0, 0, 1, 3, 3.0]]), np.array([[2, 2, 2, 2, 2.0]])
+    assert stat(ia, ib)[0] == pytest.approx(PEAK_A[[0, 0, 1, 3, 3]].mean(0).max() - 5.0)
+    # fixing each method's evaluation at the full data's peak gives another (narrower) interval
+    fixed = stats.difference_interval(PEAK_A[:, 2], PEAK_B[:, 1])
+    assert fixed[0] == pytest.approx(point) and (lo, hi) != pytest.approx(fixed[1:3], abs=0.05)
+    assert lo < fixed[1] - 0.1 or hi > fixed[2] + 0.1
+    one = stats.peak_interval(PEAK_A)
+    assert one[0] == pytest.approx(6.2) and one[1] < one[0] < one[2]
+
+
+def test_max_average_return_claim_re_picks_the_peak_from_the_committed_curves(tmp_path):
+    """The claim's interval comes from the curves CSV (peak re-picked), not from the per-seed values at the
+    full data's peak evaluation; without curves it falls back to those, and says so."""
+    lg = _ledger(tmp_path)
+    kw = dict(experiment="table_4_2", tasks=("HalfCheetah-v5",), metric="max_average_return")
+    fixed = stats.difference_interval(PEAK_A[:, 2], PEAK_B[:, 1])  # each seed at its cell's full-data peak
+    _write_peak_results(lg.results, with_curves=True)
+    new = claims.evaluate(lg, _claim(**kw))
+    assert new.point == pytest.approx(fixed[0])
+    assert (new.low, new.high) != pytest.approx(fixed[1:3], abs=0.05)
+    assert (new.low, new.high) == pytest.approx(stats.peak_difference_interval(PEAK_A, PEAK_B)[1:3])
+    assert "re-picked per resample" in new.interval and new.samples[0][2].kind == "peak"
+    one = claims.evaluate(lg, _claim(direction="at_least", bound=5.0, b="", **kw))
+    assert (one.low, one.high) == pytest.approx(stats.peak_interval(PEAK_A)[1:3]) and "re-picked" in one.interval
+    (lg.results / "table_4_2_curves.csv").unlink()  # no curves committed: the per-seed values, and the text says so
+    old = claims.evaluate(lg, _claim(**kw))
+    assert (old.point, old.low, old.high) == pytest.approx(fixed[:3]) and "not re-picked" in old.interval
+    assert old.samples[0][2].kind == "seeds"
+
+
+# ----------------------------------------------------------------------------- counts and unmeasured parts
+
+
+def test_readme_counts_exact_computations_apart_from_claims_tested_by_runs(tmp_path):
+    lg = _ledger(tmp_path)
+    _summary(lg.results / "toy_exp.csv", [("cartpole", "A", "best_return", [1.0, 1.1, 1.2]),
+                                          ("cartpole", "B", "best_return", [0.0, 0.1, 0.2])])
+    (lg.results / "bounds.csv").write_text("family,statement,instances,max_ratio\nf1,thm,10,0.5\n")
+    ex = Source("exact", "bounds.csv", task_column="family", method_column="statement", column="max_ratio",
+                count_column="instances")
+    run = claims.evaluate(lg, _claim(id="r1"))
+    exact = claims.evaluate(lg, _claim(id="x1", tasks=("f1",), metric="bound_ratio", direction="at_most",
+                                       bound=1.0, a="thm", b="", source=ex, command="x"))
+    assert run.verdict == exact.verdict == "consistent"
+    block = claims.readme_block([(lg, [run, exact])])
+    assert "1 claims are tested by runs (1 decided" in block and "1 more are exact computations" in block
+    assert "| toy | 1 | 1 | 0 | 0 | 0 | 1 (1 consistent) | 0 |" in block
+    assert "Seeds: 1 of the claims" in block  # 3 seeds per method; the exact claim has none
+    c = claims.run_counts([run, exact])
+    assert c.n_runs == 1 and c.n_exact == 1 and c.runs["consistent"] == 1 and c.exact["consistent"] == 1
+    assert c.few_seeds == ("r1",)
+
+
+def test_unmeasured_claims_load_and_report_not_run(tmp_path):
+    """A part of a claim that no committed result measures is a row marked not run, with why."""
+    path = tmp_path / "claims.toml"
+    path.write_text('paper = "x"\n[[claim]]\nid = "1"\nsection = ""\nthesis = "a drop"\nexperiment = "e"\n'
+                    'tasks = ["t"]\nunmeasured = "no metric reads it"\n')
+    lg = claims.load_ledger(path)
+    c = lg.claims[0]
+    assert c.unmeasured and c.metric == c.direction == c.a == ""
+    r = claims.evaluate(lg, c)
+    assert r.verdict == "not run" and "not measurable from the committed results: no metric reads it" in r.reason
+    path.write_text(path.read_text() + 'metric = "final"\n')
+    with pytest.raises(claims.ClaimsError, match="unmeasured"):
+        claims.load_ledger(path)
+
+
+def test_chapter_3_switch_off_claim_rows_say_no_more_than_their_tests():
+    lg = claims.load_ledger(claims.ROOT / "papers" / "naf_icml16" / "claims.toml")
+    by = {c.id: c for c in lg.claims}
+    assert "10" not in by and by["10a"].metric == "final" and by["10a"].direction == "better"
+    assert "drop" not in by["10a"].thesis and "diverg" not in by["10a"].thesis
+    assert "drop" in by["10b"].thesis and by["10b"].unmeasured and "diverg" in by["10c"].thesis and by["10c"].unmeasured
+    assert {claims.evaluate(lg, by[i]).verdict for i in ("10b", "10c")} == {"not run"}
+
+
+# ----------------------------------------------------------------------------- prose that quotes a claim's row
+
+_NUM = r"[-+−]?\d[\d,]*(?:\.\d+)?"
+_IV = rf"(?P<point>{_NUM})x?(?: sooner| faster)? \[(?P<lo>{_NUM}), (?P<hi>{_NUM})\]"
+QUOTE_PATTERNS = (
+    # "claim 9e: 5.53 [4.05, 6.82]", "(9e: 5.53 [4.05, 6.82]", "Claim 10a** ... -41 [-84, -13]" (no other interval between)
+    re.compile(rf"(?:\b[Cc]laims? |\()(?P<id>\d+[a-z]?(?:-best)?)\b(?:\*\*)?[:,]? (?:[^\[\]\n]{{0,80}}?)(?<![\d.]){_IV}"),
+    # "5.53x [4.05, 6.82] ... (9e, **consistent**)", "(9e: the thesis's 2-5x, **consistent**)"
+    re.compile(rf"(?<![\d.]){_IV}[^\[\]\n]{{0,80}}?\((?P<id>\d+[a-z]?(?:-best)?)[,:][^()\n]{{0,40}}?\*\*"),
+    # "7f comes out **consistent** (+163 [53, 309])"
+    re.compile(rf"\b(?P<id>\d+[a-z]?(?:-best)?)\b[^\[\]\n]{{0,40}}?\*\*(?:in)?consistent\*\*[^\[\]\n]{{0,10}}?\({_IV}"),
+    re.compile(rf"\b(?P<id>\d+[a-z]?(?:-best)?)\b[^\[\]\n]{{0,40}}?\*\*undecided\*\*[^\[\]\n]{{0,10}}?\({_IV}"),
+)
+
+
+def _num(text: str) -> float:
+    return float(text.replace("−", "-").replace(",", "").lstrip("+"))
+
+
+def _agrees(prose: str, value: float) -> bool:
+    """The prose's number is the row's, to the prose's own decimals."""
+    decimals = len(prose.split(".")[1]) if "." in prose else 0
+    return abs(_num(prose) - value) <= 0.5 * 10.0 ** -decimals + 1e-9 * max(1.0, abs(value))
+
+
+def prose_disagreements(text: str, results: dict[str, claims.Result]) -> list[str]:
+    """Intervals the prose of a CLAIMS.md (outside its generated block) quotes for a claim that differ from the claim's row."""
+    i, j = text.find(claims.BEGIN), text.find(claims.END)
+    prose = text[:i] + text[j + len(claims.END):] if 0 <= i < j else text
+    bad = []
+    for pattern in QUOTE_PATTERNS:
+        for m in pattern.finditer(prose):
+            r = results.get(m["id"])
+            if r is None or not math.isfinite(r.point) or not math.isfinite(r.low):
+                continue
+            if not all(_agrees(m[k], v) for k, v in (("point", r.point), ("lo", r.low), ("hi", r.high))):
+                bad.append(f"claim {m['id']}: prose {m['point']} [{m['lo']}, {m['hi']}], row {claims._interval(r)}")
+    return bad
+
+
+def test_prose_disagreement_is_found():
+    r = claims.Result(_claim(id="9e"), "consistent", quantity="q", point=5.53, low=4.05, high=6.82)
+    ok = "learning level with the true model (claim 9e: 5.53 [4.05, 6.8]) and more"
+    assert prose_disagreements(ok, {"9e": r}) == []
+    for bad in ("the GMM prior, 4.6x [2.6, 7.67], learning level (9e, **consistent**)",
+                "**Claim 9e** (the GMM fit) is consistent: 4.6x [2.6, 7.67]", "as before (9e: 5.5 [4.1, 7.0])"):
+        assert len(prose_disagreements(bad, {"9e": r})) == 1, bad
+    block = f"{claims.BEGIN}\nclaim 9e: 1 [0, 2]\n{claims.END}\n"
+    assert prose_disagreements(block, {"9e": r}) == []  # the generated block is not prose
+
+
+def test_claims_md_prose_quotes_each_claims_interval_as_its_generated_row():
+    """One number per claim: an interval the hand prose of a CLAIMS.md quotes for a claim is its row's."""
+    texts, done = claims.build()
+    bad = []
+    for lg, rs in done:
+        if lg.claims_md is None:
+            continue
+        bad += [f"{lg.claims_md.relative_to(claims.ROOT)}: {b}"
+                for b in prose_disagreements(lg.claims_md.read_text(encoding="utf-8"), {r.claim.id: r for r in rs})]
+    assert not bad, "\n".join(bad)
+
+
 # ----------------------------------------------------------------------------- the committed ledgers
 
 
@@ -215,6 +391,10 @@ def test_every_claim_names_an_existing_experiment_task_method_and_metric(ledgers
     for lg in ledgers:
         for c in lg.claims:
             where = f"{lg.paper} claim {c.id}"
+            if c.unmeasured:
+                grids = experiments[c.experiment].grids.values()
+                assert set(c.tasks) <= {t for g in grids for t in g.tasks} and not c.metric and not c.source, where
+                continue
             assert c.metric in claims.METRICS, where
             methods = [c.a] + ([c.b] if c.direction in claims.TWO_METHODS else [])
             if c.source is not None and c.source.kind == "exact":
@@ -281,7 +461,7 @@ def test_regenerating_reproduces_the_committed_tables_byte_for_byte():
     assert verdicts[("tdm_iclr18", "4a")] == "consistent" and verdicts[("tdm_iclr18", "5b")] == "consistent"
     readme = claims.ROOT / "README.md"
     text = readme.read_text(encoding="utf-8")
-    edited = text.replace("| **consistent** |", "| **inconsistent** |", 1)
+    edited = text.replace("| **all** |", "| **none** |", 1)
     assert edited != text and claims.replace_block(edited, claims.readme_block(done), readme) == text
     assert text.index(claims.BEGIN) > text.index("## Results") and claims.HOW_TO_READ in text
 
@@ -337,8 +517,8 @@ def test_max_average_return_per_seed_is_the_value_at_the_mean_curves_peak(tmp_pa
 
 
 def test_local_budgets_run_five_seeds():
-    """Issue 15: every learning experiment's local grid runs at least 5 seeds (the 3.3.1 sweep is a search)."""
+    """Every learning experiment's local grid runs at least 5 seeds (the 3.3.1 sweep is a search)."""
     for name, e in sweep.discover_experiments().items():
-        if name in ("sweep_3_3_1", "screen_3_2"):  # hyperparameter searches (screen_3_2: 2 seeds, issue 17)
+        if name in ("sweep_3_3_1", "screen_3_2"):  # hyperparameter searches (screen_3_2: 2 seeds)
             continue
         assert len(e.grids["local"].seeds) >= stats.MIN_SEEDS, name

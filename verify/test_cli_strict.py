@@ -1,4 +1,4 @@
-"""The four entry points refuse what a run would silently drop or break on (issue 20, items 4 and 6).
+"""The four entry points refuse what a run would silently drop or break on.
 
 Every CLI is called in-process (``main(argv)`` returns the exit code). An autouse fixture replaces the
 point where a run would start (``open_run``, the sweep) by an exception, so a check that is missing
@@ -209,3 +209,19 @@ def test_tdm_single_run_is_the_fig_5_2_cell(budget, method, tmp_path, monkeypatc
     sweep_cfg, single_cfg = written
     assert (sweep_cfg.pop("experiment"), single_cfg.pop("experiment")) == ("fig_5_2", "single")
     assert single_cfg == sweep_cfg
+
+
+@pytest.mark.parametrize("cli", CLIS)
+@pytest.mark.parametrize("argv, says", [(["--seed", "abc"], "error: --seed: invalid literal for int()"),
+                                        (["--loop.total-steps", "-5"], "error: "),
+                                        (["--no-such-flag", "1"], "error: unrecognized arguments: --no-such-flag 1")])
+def test_a_rejected_command_line_says_the_one_line_that_matters_first(cli, argv, says, tmp_path, capsys):
+    """A value the argument parser rejects: one ``error:`` line first, naming the flag and the allowed values,
+    before the parser's box (which repeats it with the flag's help)."""
+    with pytest.raises(SystemExit) as exit_:
+        CLIS[cli].main(["--runs-root", str(tmp_path), *argv])
+    assert exit_.value.code == 2
+    first = capsys.readouterr().err.lstrip().splitlines()[0]
+    assert first.startswith(says) and first.endswith("(--help lists every flag)"), first
+    assert "-5" not in argv or "total_steps = -5 is out of range; allowed [1, inf]" in first
+    _no_run_folder(tmp_path)

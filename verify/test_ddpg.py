@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from common.config import ConfigError
-from common.ddpg import DDPG, PRESETS, DDPGConfig, ddpg_config
+from common.ddpg import DDPG, PRESETS, DDPGConfig, ddpg_config, optimizers
 from common.nets import mlp_apply, mlp_init, soft_update
 from verify import torch_ref
 
@@ -195,7 +195,7 @@ def test_actor_first_steps_against_the_old_critic():
     s_after, _ = after.update(st0, b)
     for a, c in zip(leaves(s_first.critic), leaves(s_after.critic), strict=True):  # the critic step is the same
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
-    aopt, _ = first._opts()
+    aopt, _ = optimizers(first.cfg)
     g = jax.grad(lambda actor: first.actor_loss(actor, st0.critic, b)[0])(st0.actor)
     upd, _ = aopt.update(g, st0.actor_opt, st0.actor)
     for a, e in zip(leaves(s_first.actor), leaves(jax.tree_util.tree_map(lambda p, u: p + u, st0.actor, upd)),
@@ -209,7 +209,7 @@ def test_actor_first_steps_against_the_old_critic():
 def test_weight_decay_only_on_weights(batch_norm):
     agent = DDPG(ddpg_config("ddpg_paper", critic_lr=1e-9, actor_hidden=(8,), critic_hidden=(8, 8), batch_norm=batch_norm), 2, 1)
     st = agent.init(jax.random.PRNGKey(0))
-    _, copt = agent._opts()
+    _, copt = optimizers(agent.cfg)
     zero = jax.tree_util.tree_map(jnp.zeros_like, st.critic)
     upd, _ = copt.update(zero, copt.init(st.critic), st.critic)
     # with zero loss gradient only the L2 term acts: weights move, biases (and batch-norm scales, offsets) do not
@@ -226,7 +226,7 @@ def test_presets_build_and_differ_only_where_cited():
     assert c5.actor_hidden == (300, 300) and c5.batch_size == 128 and c5.tau == 1e-3  # B.1.3
     c3 = ddpg_config("ch3")
     assert c3.actor_hidden == (200, 200) and c3.updates_per_step == 5  # thesis 3.3
-    assert c3.critic_weight_decay == 0.0  # rllab++ (REFERENCE.md)
+    assert c3.critic_weight_decay == 0.0  # the author's rllab++ DDPG (rlbayes/rllabplusplus)
     assert ddpg_config("cleanrl").final_init is None
 
 

@@ -1,4 +1,4 @@
-"""common.lifecycle: the run bookkeeping every training loop shares (issue 19 item 1).
+"""common.lifecycle: the run bookkeeping every training loop shares.
 
 The loops' own tests (test_loop, test_run_integrity, test_naf_imagination, test_naf_async, test_qprop_train)
 check the lifecycle through real runs (bitwise resume after a kill, corrupt checkpoints, diverged
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from common import runs
-from common.lifecycle import DivergedError, Lifecycle, NoRunToResumeError, RunExistsError, hms
+from common.lifecycle import DivergedError, Lifecycle, NoRunToResumeError, RunExistsError
+from common.text import hms
 
 COLUMNS = ("env_steps", "eval_return")
 
@@ -88,6 +89,41 @@ def test_resume_of_an_empty_folder_is_refused_and_writes_nothing(tmp_path):
     assert not (tmp_path / "missing").exists() or not any((tmp_path / "missing").iterdir())
 
 
+def _files(d) -> dict:
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _corrupt_newest_checkpoint(d) -> None:
+    npz = runs.list_checkpoints(d / "checkpoints")[-1].with_suffix(".npz")
+    npz.write_bytes(npz.read_bytes()[:-10])
+
+
+@pytest.mark.parametrize("refusal, resume, record, error, match", [
+    ("none", False, None, RunExistsError, "pass --resume"),
+    ("none", True, {"task": "t", "lr": 0.5}, RunExistsError, r"differs in \['lr'\]"),
+    ("corrupt checkpoint", True, None, runs.CheckpointError, "does not match the sha256"),
+    ("damaged meta.json", True, None, runs.RunFileError, "meta.json is damaged"),
+])
+def test_a_refused_resume_leaves_the_folder_byte_for_byte_as_it_was(tmp_path, refusal, resume, record, error, match):
+    """A run that is refused (no --resume, another config, a corrupt newest checkpoint, a damaged meta.json) writes
+    nothing: status.json keeps saying how the run ended (not "running") and meta.json gets no resume entry. A corrupt
+    checkpoint used to be found only by restore(), after open had rewritten both."""
+    life = _open(tmp_path)
+    life.start_clock()
+    life.append({"env_steps": 10, "eval_return": 1.5})
+    life.save(10, runs.flatten_tree(_agent(2.0), "agent/"), {"env_steps": 10}, finite=_agent(2.0))
+    life.set_status("failed", "killed for memory")
+    if refusal == "corrupt checkpoint":
+        _corrupt_newest_checkpoint(tmp_path)
+    elif refusal == "damaged meta.json":
+        (tmp_path / "meta.json").write_text("{not json")
+    before = _files(tmp_path)
+    with pytest.raises(error, match=match):
+        _open(tmp_path, resume=resume, record=record).restore()
+    assert _files(tmp_path) == before
+    assert runs.read_status(tmp_path)["state"] == "failed"
+
+
 def test_progress_lines_give_the_rate_and_eta_in_the_loops_unit(tmp_path, capsys):
     life = Lifecycle.open(tmp_path, {}, ("updates",), resume=False, total=1000, name="async", step_column="updates",
                           progress_every_s=3600.0)
@@ -103,3 +139,18 @@ def test_progress_lines_give_the_rate_and_eta_in_the_loops_unit(tmp_path, capsys
     off.progress(5, force=True)
     assert capsys.readouterr().err == ""
     assert hms(3725.2) == "1:02:05" and hms(float("inf")) == "?"
+
+
+def test_reopening_a_done_run_verifies_its_final_checkpoint(tmp_path):
+    life = _open(tmp_path)
+    life.start_clock()
+    life.append({"env_steps": 10, "eval_return": 1.5})
+    life.save(10, runs.flatten_tree(_agent(2.0), "agent/"), {"env_steps": 10})
+    life.finish()
+    assert _open(tmp_path, resume=True).finished == {"env_steps": "10", "eval_return": "1.5"}
+    man = runs.list_checkpoints(tmp_path / "checkpoints")[-1]
+    info = man.read_text()
+    man.write_text(info.replace('"env_steps": 10', '"env_steps": 11', 1))
+    with pytest.raises(runs.CheckpointError, match=f"checkpoint {man}"):
+        _open(tmp_path, resume=True)
+    assert runs.read_status(tmp_path)["state"] == "done"

@@ -28,7 +28,7 @@ _loop = margins.ddpg_loop
 def test_ddpg_gets_better(tmp_path):
     """6,000 steps (5,500 updates): the best of the last three evaluations clears a floor that every one
     of 5 seeds cleared under this CPU's code and under SSE4.2 code (verify/results/learning_margins.csv);
-    a single final evaluation is not robust: the curve differs between CPU models (issue 20)."""
+    a single final evaluation is not robust: the curve differs between CPU models."""
     m, s = margins.run_case("ddpg", 0, tmp_path / "run")
     assert margins.ddpg_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["critic_loss"]))

@@ -1,4 +1,4 @@
-"""Typed methods (common.methods, issue 19): variants, overrides, the grids' method tables."""
+"""Typed methods (common.methods): variants, overrides, the grids' method tables."""
 
 from __future__ import annotations
 

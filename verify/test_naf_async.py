@@ -86,7 +86,7 @@ def test_bad_settings_are_named():
 
 
 def test_ray_backend_two_actor_collectors_feed_the_learner_and_shut_down(tmp_path):
-    """Issue 17 item 4: the collectors as Ray actors on a local instance (the code a cluster runs with
+    """The collectors as Ray actors on a local instance (the code a cluster runs with
     ``address``), parameters through the object store; both actors' transitions reach the learner's replay,
     it trains, and the instance it started is shut down at the end."""
     import ray
@@ -112,7 +112,7 @@ def test_ray_address_needs_the_ray_backend():
 
 
 def test_sync_control_keeps_the_update_to_data_ratio_and_is_reproducible(tmp_path):
-    """The synchronous control (backend "sync", issue 17 item 4): the same workers stepped in the trainer's process,
+    """The synchronous control (backend "sync"): the same workers stepped in the trainer's process,
     learning_starts + updates x workers x control_hz / update_hz env steps (2 workers: 0.4 per update, 2.5 updates
     per step), no wall clock, so two runs are bitwise the same; the workers take turns."""
     cfg = AsyncConfig(task="cartpole", workers=2, total_updates=600, eval_every_updates=300, backend="sync", **FAST)

@@ -1,4 +1,4 @@
-"""Issue 17 item 3: the reduced 3.3.1 screening grid, the best-point choice and the table_3_2_best grid it makes."""
+"""The reduced 3.3.1 screening grid, the best-point choice and the table_3_2_best grid it makes."""
 
 from __future__ import annotations
 

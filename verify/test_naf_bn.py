@@ -1,4 +1,4 @@
-"""Batch norm in NAF (issue 17): train and eval modes agree once the running statistics have converged; each
+"""Batch norm in NAF: train and eval modes agree once the running statistics have converged; each
 named option does what it claims (``bn_layers = "hidden"``: one batch norm fewer, V's train-mode batch mean no
 longer pinned; ``bn_target_mode = "train"`` / ``"joint"``: the target against a numpy computation with batch
 statistics; ``mix_minibatches``: the stated real rows per minibatch, through the compiled update); the
@@ -162,7 +162,7 @@ def test_bn_options_need_batch_norm_and_known_values():
     with pytest.raises(ConfigError, match="shared_torso"):
         NAFConfig(batch_norm=True, bn_layers="rllab", shared_torso=True)
     c = NAFConfig()
-    assert (c.bn_layers, c.bn_target_mode, c.bn_diagnostics) == ("all", "train", False)  # issue 17's default
+    assert (c.bn_layers, c.bn_target_mode, c.bn_diagnostics) == ("all", "train", False)  # the defaults
     assert NAF(c, 4, 2).metric_names == ("loss", "q_mean", "v_mean", "log_l_diag_max")
 
 

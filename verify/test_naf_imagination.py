@@ -421,7 +421,7 @@ def test_config_labels_and_errors():
 
 
 def test_pooled_tvlg_fit_takes_the_last_real_episodes_and_keeps_the_window_default():
-    """TVLGConfig.pool_episodes (issue 17 item 2, off by default): the fit's episodes are the refit window (the
+    """TVLGConfig.pool_episodes (off by default): the fit's episodes are the refit window (the
     thesis's n = 5) unless pooled, then the last ``pool_episodes`` real episodes; the GMM prior keeps its own
     last ``prior_episodes``; a pool smaller than the window is refused; with n = 5 samples a time step the
     per-step [s; a] covariance has rank at most 4, with 20 pooled it is full rank."""

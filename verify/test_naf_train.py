@@ -23,7 +23,7 @@ _loop = margins.naf_loop
 def test_naf_gets_better(tmp_path):
     """35,000 updates (7,000 env steps at I = 5): the best of the last three evaluations beats the untrained
     first one by a margin every one of 5 seeds cleared under this CPU's code and under SSE4.2 code
-    (verify/results/learning_margins.csv); one final evaluation of one seed is not robust (issue 20)."""
+    (verify/results/learning_margins.csv); one final evaluation of one seed is not robust."""
     m, s = margins.run_case("naf", 0, tmp_path / "run")
     assert margins.naf_holds(s), (s, m["eval_return"])
     assert np.all(np.isfinite(m["loss"])) and np.all(np.isfinite(m["log_l_diag_max"]))
@@ -75,7 +75,7 @@ def test_experiment_grids_match_the_thesis():
     assert TABLE_3_2_NUMBERS[("cheetah", "ddpg")] == {"best_return": 8.23, "episodes_to_within": 1590}
     local = EXPERIMENTS["table_3_2"].cells("local")
     assert {(c.task, c.method) for c in local} == {(t, m) for t in ("cartpole", "reacher", "peg") for m in ("ddpg", "naf")}
-    assert len(local) == 30  # 3 tasks x 2 methods x 5 seeds (issue 15)
+    assert len(local) == 30  # 3 tasks x 2 methods x 5 seeds
     steps = {c.task: c.overrides_dict["loop.total_steps"] for c in local}
     assert steps == {"cartpole": 20_000, "reacher": 30_000, "peg": 20_000}
     paper = EXPERIMENTS["table_3_2"].cells("paper")
@@ -167,7 +167,7 @@ def test_algorithm_2_and_async_grids():
                    "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60, "ilqg_0.5-true-bn0": 100,
                    "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60, "imr-tvlg-gmm": 60, "imr-tvlg-pool20": 60,
                    "imr-tvlg-l5": 60, "imr-tvlg-gmm-l5": 60, "imr-tvlg-pool20-l5": 60} and len(local) == 80  # 16 x 5
-    # issue 17 item 2: the three TVLG fits at l = 10 and l = 5, batch norm on (its target mode fixed)
+    # the three TVLG fits at l = 10 and l = 5, batch norm on (its target mode fixed)
     fits = {m: EXPERIMENTS["fig_3_4"].methods[m].configs("reacher_single")["mb"] for m in eps if m.startswith("imr-tvlg")}
     assert {m: (f.rollout_length, f.tvlg.prior, f.tvlg.pool_episodes) for m, f in fits.items() if "bn0" not in m
             and "off20" not in m} == {"imr-tvlg": (10, "none", 0), "imr-tvlg-gmm": (10, "gmm", 0),

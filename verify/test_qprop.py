@@ -75,7 +75,7 @@ def t_mu(tp, obs):
 
 
 def t_q(cp, obs, act):
-    """REFERENCE.md: ReLU MLP, the action joining at the 2nd hidden layer."""
+    """rllab++: ReLU MLP, the action joining at the 2nd hidden layer."""
     return torch_ref.mlp(cp, obs, torch.relu, act, 1)[..., 0]
 
 
@@ -148,8 +148,8 @@ def _cos(u, v) -> float:
 
 def test_fisher_vector_product_equals_explicit_fisher():
     """trpo.fisher_vector_product on the mean KL is (F + damping I) v with F the Fisher of the diagonal
-    Gaussian (the Hessian of mean KL(pi_old || pi) at pi_old; REFERENCE.md "exact Hessian-vector
-    products, damping"): F = mean_s J_mu^T diag(1/sigma^2) J_mu + 2 J_logstd^T J_logstd. Every column
+    Gaussian (the Hessian of mean KL(pi_old || pi) at pi_old; rllab++'s TRPO: exact Hessian-vector
+    products plus damping): F = mean_s J_mu^T diag(1/sigma^2) J_mu + 2 J_logstd^T J_logstd. Every column
     of the product is checked, with and without damping."""
     params = _policy(0, hidden=(5,))
     obs = _normal(1, 6, OBS)
@@ -190,7 +190,7 @@ def _counting_matvec(a: np.ndarray, calls: list):
 
 
 def test_conjugate_gradient_solves_spd_and_stops_on_residual():
-    """trpo.conjugate_gradient (REFERENCE.md: CG on H x = g, rllab's rule |r|^2 < 1e-10): a random
+    """trpo.conjugate_gradient (rllab++: CG on H x = g, rllab's rule |r|^2 < 1e-10): a random
     SPD n x n system is solved within n iterations; k < n iterations give the textbook CG iterate;
     the loop stops early once the residual rule holds (A = 2I: one iteration, and no 0/0 NaN from
     continuing; 3 distinct eigenvalues: 3 iterations) and never runs past ``iters``."""
@@ -236,7 +236,7 @@ def _jit_step(loss, mean_kl):
 
 
 def test_trust_region_full_step_hits_kl_boundary():
-    """trpo.trust_region_step's full step s = sqrt(2 delta / x^T H x) x (REFERENCE.md) has
+    """trpo.trust_region_step's full step s = sqrt(2 delta / x^T H x) x (rllab++) has
     0.5 s^T H s = delta: with a linear-mean policy and a loss of the mean only, the mean KL is exactly
     that quadratic form (log-std does not move), so the first candidate (backtracks 0) is accepted with
     0.5 delta < KL <= delta (here within 1% of delta, the damping's share), and the loss improves."""
@@ -259,7 +259,7 @@ def test_trust_region_full_step_hits_kl_boundary():
 def test_trust_region_accepts_first_qualifying_candidate():
     """On an MLP policy with the TRPO surrogate -mean(ratio * A): the accepted step has mean KL <=
     delta and a lower loss, and it is the FIRST of theta_old - 0.8^k s (k = 0..14) that qualifies
-    (REFERENCE.md: backtracking 0.8, at most 15, accept only if the surrogate improves and KL <= delta):
+    (rllab++'s line search: backtracking 0.8, at most 15, accept only if the surrogate improves and KL <= delta):
     every earlier candidate, rebuilt from the accepted one, fails a condition. KL of candidate k is
     about 0.64^k delta (second order), so 0.5 * 0.64^k delta < KL <= delta."""
     old = _policy(5, hidden=(6,))
@@ -305,8 +305,8 @@ def _reject_step():
 @pytest.mark.parametrize("kind", ["bowl", "misleading"])
 def test_trust_region_rejects_when_no_candidate_improves(kind):
     """When no candidate lowers the loss, theta_old comes back unchanged with accepted False, KL 0,
-    loss_after = loss_before and backtracks = max_backtracks (REFERENCE.md: "if none qualifies, keep
-    theta_old"). bowl: a loss with its minimum at theta_old (zero gradient); misleading: the gradient
+    loss_after = loss_before and backtracks = max_backtracks (rllab++'s line search: if none qualifies, keep
+    theta_old). bowl: a loss with its minimum at theta_old (zero gradient); misleading: the gradient
     points downhill but a huge curvature makes every candidate (even 0.8^14 s) worse."""
     old = _policy(20, hidden=(4,))
     f_old, _ = ravel_pytree(old)
@@ -369,7 +369,7 @@ def _capture_surrogate(cfg, policy, critic, cv_critic, replay, batch, key, ready
 
 
 def torch_line12(cfg, policy, critic, cv_critic, batch, key, s_beta, m_beta, ready=True, parts=False):
-    """Algorithm 3 line 12 re-derived in float64 torch from the thesis / REFERENCE.md / ipg.py's
+    """Algorithm 3 line 12 re-derived in float64 torch from the thesis / rllab++ / ipg.py's
     docstring: grad J = sum_B grad log pi(a|s) l / |B| + sum_D b grad Qbar(s) / |D| with
     l = (1 - nu) standardize(A_hat - eta A_bar) (lines 4-10, A.4.1), b = nu (no CV), 1 (reparam) or
     (1 - nu) eta + nu (Q-Prop's eta; off-policy: its batch mean). Taylor: A_bar = grad_a Q_w(s, mu) .
@@ -527,7 +527,7 @@ def test_surrogate_gradient_matches_torch_line12(case):
 
 def test_policy_update_step_is_natural_gradient_direction():
     """Through the real TRPO step (no capture): ipg.policy_update moves theta along (F + d I)^-1 g with
-    g = line 12 in torch and F the explicit Fisher of test 1 on the batch's valid rows (REFERENCE.md:
+    g = line 12 in torch and F the explicit Fisher of test 1 on the batch's valid rows (rllab++:
     x = H^-1 g by CG; here cg_iters >= dim and a small step so the accepted candidate is exactly a
     positive multiple of x). Direction cosine > 0.999; KL of the step <= step_size."""
     n = 64
@@ -558,7 +558,7 @@ TERM_CASES = (("taylor", "conservative", 0.2, "pi", True, True, 1), ("reparam", 
 
 
 def test_policy_update_logs_each_terms_gradient_norm_and_cosine():
-    """ipg.policy_update's metrics lr_grad_norm, critic_grad_norm and grad_cos (issue 18: the effective nu
+    """ipg.policy_update's metrics lr_grad_norm, critic_grad_norm and grad_cos (the effective nu
     measured) are the Euclidean norms of line 12's two sums at theta_old, (1/ET) sum grad log pi l and
     (b/M) sum grad Qbar_w, and their cosine, against the float64 torch split of :func:`torch_line12`:
     Q-Prop's Taylor CV with conservative eta at nu = 0.2, the reparameterized CV with "last" beta states,
@@ -660,7 +660,7 @@ def test_estimator_unbiased_with_cv_biased_with_nu(case):
         assert z.max() > 10.0, (z.max(), z)
 
 
-# Q-Prop's eta variants (REFERENCE.md: eta = 1, conservative 1[A_hat A_bar > 0], aggressive sign) on a
+# Q-Prop's eta variants (rllab++: eta = 1, conservative 1[A_hat A_bar > 0], aggressive sign) on a
 # 1-D Gaussian bandit whose answers are closed forms: one state, pi = N(mu, sigma^2) with mu = 0,
 # sigma = 1, r(a) = -(a - c)^2 with c = 0.7 (so A(a) = -(a - c)^2 + c^2 + sigma^2 exactly and the true
 # dJ/dmu = 2 c = 1.4), and a deliberately wrong linear critic Q_w(a) = k a, k = 2 (the true slope at mu
@@ -709,7 +709,7 @@ def _eta_bandit_estimates() -> np.ndarray:
 
 
 def test_qprop_conservative_and_aggressive_eta_are_biased_standard_is_not():
-    """Q-Prop's conservative eta (the qprop-* presets; REFERENCE.md) and aggressive eta are biased even at
+    """Q-Prop's conservative eta (the qprop-* presets; rllab++'s "adapt1") and aggressive eta are biased even at
     beta = pi, nu = 0 without the standardization, with a wrong critic; eta = 1 is not (Eq. 4.5).
     Known answers (:func:`_eta_closed_form`): true dJ/dmu 1.4; standard 1.4; conservative 1.2795 (bias
     -0.1205); aggressive 1.1591 (-0.2409). Measured through ipg.policy_update's surrogate with 1,600,000
@@ -749,14 +749,14 @@ def test_qprop_conservative_and_aggressive_eta_are_biased_standard_is_not():
 
 def test_presets_are_table_4_1_points():
     """hparams.METHODS / ipg_config encode Table 4.1-4.2 and Figs. 4.1-4.2: TRPO nu = 0 without CV
-    (and no beta != pi row: "N.A."), Q-Prop nu = 0 with the Taylor CV (conservative eta, REFERENCE.md),
+    (and no beta != pi row: "N.A."), Q-Prop nu = 0 with the Taylor CV (conservative eta, the Q-Prop paper's TR-c-Q-Prop),
     IPG-nu=0.2 / IPG-cv-nu=0.2 (reparameterized CV, A.4.1) / IPG-nu=1 with beta pi and rand, Fig. 4.1's
     beta variants and the OU run; A.4.1's per-domain step size and critic lr; Humanoid batch 10000."""
     c = ipg_config("Ant-v5", "trpo-pi")
     assert (c.nu, c.cv, c.beta) == (0.0, "none", "pi") and not c.uses_critic
     c = ipg_config("Ant-v5", "qprop-pi")
     assert (c.nu, c.cv, c.eta, c.beta) == (0.0, "taylor", "conservative", "pi") and c.uses_critic
-    # standard-eta Q-Prop (issue 18): a named option, the same point but eta, outside Table 4.2's grid
+    # standard-eta Q-Prop: a named option, the same point but eta, outside Table 4.2's grid
     from papers.qprop_ipg import experiments  # the grids (imports the task registry; only this test needs it)
 
     for beta in ("pi", "rand"):
@@ -874,7 +874,7 @@ def test_gae_and_discount_cumsum_match_loops():
 
 
 def test_fit_baseline_is_ridge_regression():
-    """ipg.fit_baseline (REFERENCE.md: rllab's linear feature baseline, ridge 1e-5) equals numpy lstsq of
+    """ipg.fit_baseline (rllab++: rllab's linear feature baseline, ridge 1e-5) equals numpy lstsq of
     the stacked ridge system [X; sqrt(reg) I] w = [y; 0] on the features [clip(o, +-10), clip(o)^2, t/100,
     (t/100)^2, (t/100)^3, 1] (rllab squares the clipped observation) and the discounted returns."""
     rng = np.random.default_rng(9)
@@ -1040,7 +1040,7 @@ def _chain_fit(cfg: IPGConfig, policy, params, target, rb, states, act, steps: i
 
 def test_fit_critic_bootstraps_through_target_at_mu_except_on_termination():
     """ipg.fit_critic / ipg.critic_loss (Algorithm 3 line 2; A.4.1: DDPG's Q fitting, Eqs. 2.28-2.29, target
-    tau, minibatch 64; REFERENCE.md: y = r + gamma (1 - done) Q'(s', mean action of the current policy at
+    tau, minibatch 64; rllab++'s critic target: y = r + gamma (1 - done) Q'(s', mean action of the current policy at
     s'), a time-limit end is not terminal) on the chain of :func:`_chain_replay`, two known answers:
 
     1. frozen target (tau = 1e-9, Q' a fixed critic unlike Q_w, strongly action-dependent): Q_w fits the
@@ -1091,7 +1091,7 @@ def test_fit_critic_bootstraps_through_target_at_mu_except_on_termination():
 
 
 def test_offpolicy_eta_one_is_rllab_weight_on_replay_states():
-    """IPGConfig.offpolicy_eta (issue 18): with Q-Prop's Taylor CV, conservative eta and beta states from the
+    """IPGConfig.offpolicy_eta: with Q-Prop's Taylor CV, conservative eta and beta states from the
     replay, the analytic term's weight is the batch mean of eta (ours, the default) or 1 (rllab++): the critic
     term's gradient norm scales by exactly 1 / mean(eta), the likelihood-ratio term is the same, and on-policy
     (beta = pi) the option changes nothing."""

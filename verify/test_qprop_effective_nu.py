@@ -1,4 +1,4 @@
-"""papers.qprop_ipg.effective_nu: the measured share of the critic term in Algorithm 3 line 12 (issue 18)."""
+"""papers.qprop_ipg.effective_nu: the measured share of the critic term in Algorithm 3 line 12."""
 
 from __future__ import annotations
 

@@ -92,7 +92,7 @@ def _theorem2_bound_by_hand(gamma: float, A: np.ndarray, pi_t, pi, beta, Q_w, nu
 
 @pytest.fixture(autouse=True, scope="module")
 def _committed_csv_untouched():
-    """Tests never write tracked files (issue 18): results/tabular_bounds.csv keeps its bytes and its
+    """Tests never write tracked files: results/tabular_bounds.csv keeps its bytes and its
     modification time through this module (the report below goes to a temporary file)."""
     before = (T.DEFAULT_CSV.read_bytes(), T.DEFAULT_CSV.stat().st_mtime_ns)
     yield

@@ -130,7 +130,7 @@ def test_grids_match_the_thesis():
     assert all(c.overrides_dict["loop.total_steps"] == 500_000 for c in local)
     b = experiments.EXPERIMENTS["fig_4_1b"]
     assert "ddpg" in {c.method for c in b.cells("paper")}
-    ddpg_local = [c for c in b.cells("local") if c.method == "ddpg"]  # issue 18: cut to 100k steps (RESULTS.md)
+    ddpg_local = [c for c in b.cells("local") if c.method == "ddpg"]  # cut to 100k steps (RESULTS.md)
     assert len(ddpg_local) == 5 and all(c.overrides_dict["loop.total_steps"] == 100_000 for c in ddpg_local)
     assert all(c.overrides_dict["loop.total_steps"] == 500_000 for c in b.cells("local") if c.method != "ddpg")
     assert experiments.single_run_overrides("local", "ddpg")["loop.total_steps"] == 100_000

@@ -68,8 +68,21 @@ def test_align_curves_common_steps_and_interpolation():
     np.testing.assert_array_equal(y, [[1.0, 3.0], [5.0, 7.0]])
     x, y = align_curves([np.array([0, 10, 20, 30]), np.array([5, 15, 25])],
                         [np.array([0.0, 1.0, 2.0, 3.0]), np.array([0.0, 10.0, 20.0])])
-    np.testing.assert_array_equal(x, [10, 20])  # no shared steps: interpolate inside [5, 25]
-    np.testing.assert_allclose(y, [[1.0, 2.0], [5.0, 15.0]])
+    np.testing.assert_array_equal(x, [2.5, 12.5, 22.5])  # no shared steps: the median k-th step, k < 3
+    np.testing.assert_array_equal(y, [[0.0, 1.0, 2.0], [0.0, 10.0, 20.0]])  # each seed's k-th evaluation
+
+
+def test_align_curves_keeps_every_seeds_first_evaluation_for_every_method():
+    """On-policy batches put each seed's k-th evaluation at a slightly different step. The grid must not start at
+    the latest first evaluation (which dropped the first, often best, evaluation of a method whose densest seed
+    started earlier, and kept another method's): each seed's first evaluation is the first point's."""
+    first = [27135.0, 26674.0, 26001.0, 28022.0, 26382.0]  # Q-Prop's five Ant seeds
+    xs = [np.array([f, f + 26_500, f + 53_000, f + 79_000]) for f in first]
+    ys = [np.array([900.0 + k, 700.0, 600.0, 500.0]) for k in range(5)]
+    x, y = align_curves(xs, ys)
+    assert x.size == 4 and x[0] == np.median(first)
+    np.testing.assert_array_equal(y[:, 0], 900.0 + np.arange(5))
+    assert max_average_return(y)[1] == 0 and max_average_return(y)[0] > 890  # the peak is the first evaluation
 
 
 # ----------------------------------------------------------------------------- bootstrap
@@ -337,7 +350,8 @@ def test_a_curve_metric_merges_cell_by_cell_keeping_each_cells_summary(tmp_path)
         write_run(tmp_path / "rb", t42, "hc", "B", seed, rows_from([0.0, 1.0, 3.0 * (seed + 1)]))
     a = report.write_report(t42, tmp_path / "ra", tmp_path / "sa")
     b = report.write_report(t42, tmp_path / "rb", tmp_path / "sb")
-    a.seeds_csv.unlink()  # a source from before the per-seed CSV: its cell is kept whole
+    a.seeds_csv.unlink()  # a source from before the per-seed and curve CSVs: its cell is kept whole
+    a.curves_csv.unlink()
     files = report.merge_tables(t42, [tmp_path / "sa", tmp_path / "sb"], tmp_path / "merged")
 
     def rows(path):
@@ -348,11 +362,30 @@ def test_a_curve_metric_merges_cell_by_cell_keeping_each_cells_summary(tmp_path)
     assert got["A"] == {**rows(a.csv)["A"]} and got["B"] == rows(b.csv)["B"]
     assert float(got["A"]["value"]) == 5.5 and float(got["B"]["value"]) == 4.5 and got["B"]["paper"] == "7.0"
     md = files.markdown.read_text()
-    assert "the source's summary of the cell kept as it is (a curve metric)" in md and "| 0 1 | recorded |" in md
+    assert "the source's summary of the cell kept as it is (a curve metric)" in md
+    assert "| 0 1 | recomputed from the source's recorded curves (a curve metric) |" in md  # B: the same numbers
+
+
+def test_a_curve_metric_is_recomputed_from_recorded_curves_with_todays_alignment(tmp_path):
+    """A source whose summary was computed by an older alignment, but which recorded every seed's curve, gets its
+    cell recomputed from the curves (the seeds' peaks at today's alignment), not its stale summary copied."""
+    t42 = Experiment(name="t42", paper="qprop_ipg", run_fn="x.y:z", grids={"local": Grid(("ant",), ("A",), (0, 1))},
+                     metric=Metric("max_average_return", source="Table 4.2"))
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "t42.csv").write_text("experiment,budget,task,method,quantity,n_seeds,seeds,value,std,ci_low,ci_high,paper\n"
+                                 "t42,local,ant,A,max_average_return,2,0 1,1.0,0.0,1.0,1.0,\n")
+    (src / "t42_curves.csv").write_text("budget,task,method,seed,env_steps,episodes,value\n"
+                                        + "".join(f"local,ant,A,{sd},{x + 500 * sd},{k},{v}\n" for sd in (0, 1)
+                                                  for k, (x, v) in enumerate([(1000, 9.0 + sd), (2000, 3.0)])))
+    files = report.merge_tables(t42, [src], tmp_path / "merged")
+    with open(files.csv) as f:
+        row = next(csv.DictReader(f))
+    assert float(row["value"]) == 9.5  # both seeds' first evaluations: (9 + 10) / 2, not the stale 1.0
 
 
 def test_seeds_that_ran_different_configurations_are_flagged(tmp_path):
-    """A cell whose seeds recorded different config.json values (a default changed between sessions, issue 17)
+    """A cell whose seeds recorded different config.json values (a default changed between runs)
     carries a note naming the key and each seed's value; a field absent from one run's config counts too."""
     exp = table32_experiment()
     cfg = {"agent": {"lr": 1e-3, "bn_target_mode": "eval"}, "seed": 0, "task": "cartpole"}
@@ -371,7 +404,7 @@ def test_seeds_that_ran_different_configurations_are_flagged(tmp_path):
 
 def test_curves_of_many_rows_get_distinct_colors(tmp_path, monkeypatch):
     """The plot colors the methods that have curves, not every row: a merged table with more than 10 rows
-    (not-run cells, summaries without curves) drew its 2nd and 12th rows in one color (Fig. 3.4, session 8)."""
+    (not-run cells, summaries without curves) drew its 2nd and 12th rows in one color (as Fig. 3.4's plot once did)."""
     exp = table32_experiment()
     methods = [f"m{i}" for i in range(12)]
     x, y = np.array([1.0, 2.0]), np.array([[0.0, 1.0], [0.5, 1.5]])
@@ -389,7 +422,7 @@ def test_curves_of_many_rows_get_distinct_colors(tmp_path, monkeypatch):
 
 def test_many_methods_share_one_legend_under_the_panels(tmp_path, monkeypatch):
     """More than SHARED_LEGEND_AFTER methods with curves: one figure legend naming each once, under the panels,
-    and no panel legend (16 methods' legend covered screen_3_2's peg panel, session 9); few methods: a legend in
+    and no panel legend (16 methods' legend once covered screen_3_2's peg panel); few methods: a legend in
     each panel and none under them."""
     exp = table32_experiment()
     x, y = np.array([1.0, 2.0]), np.array([[0.0, 1.0], [0.5, 1.5]])

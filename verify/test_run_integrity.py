@@ -1,5 +1,5 @@
 """One writer per run folder, checkpoints whose digest covers everything, metrics.csv checked on
-resume, and one-line messages (with the status set) for the ways a run folder fails (issue 20).
+resume, and one-line messages (with the status set) for the ways a run folder fails.
 
 Each test here failed on the code before that issue: a second process wrote into a running run's
 folder, a flipped bit in a checkpoint's info block resumed silently, a truncated metrics.csv was
@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -76,7 +77,8 @@ def test_a_held_folder_is_refused_naming_its_holder_and_a_dead_holders_lock_is_t
 
 
 def test_a_second_process_on_a_running_folder_stops_and_the_first_keeps_every_row(tmp_path):
-    """Issue 20's reproduction: a --resume started while the run is going used to race it (rows lost)."""
+    """A --resume started while the run is going exits 2 ("is in use by pid ..."): it does not race the run, which
+    keeps every row."""
     first = subprocess.Popen(_cli(tmp_path, steps=3000), cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True)
     t0 = time.time()
@@ -279,3 +281,53 @@ def test_a_negative_seed_is_refused_before_any_folder(tmp_path):
             runs.run_dir(tmp_path, "p", "e", "t", "m", bad)
     assert runs.run_dir(tmp_path, "p", "e", "t", "m", 2**32 - 2).name == "seed4294967294"
     assert not any(tmp_path.iterdir())
+
+
+def test_a_full_disk_names_the_file_it_could_not_write(tmp_path, monkeypatch, capsys):
+    """ENOSPC comes from write/fsync without a file name; the one-line error names the file (here the second
+    checkpoint's arrays), in the CLI's message and in status.json, and leaves no temp file behind."""
+    real_fsync, npz_syncs = os.fsync, []
+
+    def full_disk(fd):
+        if ".npz." in os.readlink(f"/proc/self/fd/{fd}"):  # the temp file of a checkpoint's arrays
+            npz_syncs.append(fd)
+            if len(npz_syncs) == 2:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as the kernel reports it: no file name
+        return real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    code = train.main(["--budget", "smoke", "--runs-root", str(tmp_path), "--loop.total-steps", "1500",
+                       "--loop.checkpoint-every", "500", "--loop.learning-starts", "300"])
+    err = capsys.readouterr().err
+    d = _run_dir(tmp_path)
+    assert code == 2 and "Traceback" not in err, err
+    (line,) = [x for x in err.splitlines() if x.startswith("error:")]
+    target = line.removeprefix("error: cannot write ").removesuffix(": No space left on device")
+    assert Path(target).parent == d / "checkpoints" and re.fullmatch(r"ckpt_\d{12}\.npz", Path(target).name), line
+    assert not Path(target).exists() and len(runs.list_checkpoints(d / "checkpoints")) == 1  # the first one is kept
+    st = runs.read_status(d)
+    assert st["state"] == "failed" and target in st["message"] and "No space left on device" in st["message"], st
+    assert not list((d / "checkpoints").glob(".*.tmp"))
+
+
+def test_resume_of_a_done_run_verifies_its_final_checkpoint(tmp_path, capsys):
+    """``--resume`` on a finished run exits 0 without training when its final checkpoint is sound, and fails with
+    one line naming the file when it is corrupt (as ``evaluate`` and ``load_policy`` would on loading it)."""
+    args = ["--budget", "smoke", "--runs-root", str(tmp_path), "--loop.total-steps", "600",
+            "--loop.checkpoint-every", "500", "--loop.learning-starts", "300"]
+    assert train.main(args) == 0
+    d = _run_dir(tmp_path)
+    assert runs.read_status(d)["state"] == "done"
+    capsys.readouterr()
+    assert train.main([*args, "--resume"]) == 0
+    capsys.readouterr()
+    final = runs.list_checkpoints(d / "checkpoints")[-1]
+    npz = final.with_suffix(".npz")
+    data = bytearray(npz.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    npz.write_bytes(bytes(data))
+    before = {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()}
+    assert train.main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: checkpoint {final} does not match the sha256"), err
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()} == before  # refused: nothing rewritten

@@ -1,4 +1,4 @@
-"""The metric sinks beside metrics.csv (common/sinks.py, issue 19 item 2): every row a MetricsLog appends is
+"""The metric sinks beside metrics.csv (common/sinks.py): every row a MetricsLog appends is
 in a TensorBoard event file at the right step with the CSV's value, a resume hides the rows it dropped,
 the switches work, no file handle or thread is held, and W&B is used only when asked for.
 

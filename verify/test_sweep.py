@@ -8,7 +8,9 @@ processes, and one local Ray instance (``ray.init(num_cpus=2)``).
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -17,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from common import runs, sweep
+from common import grid, runs, sweep
 from common.sweep import Cell, Experiment, Grid, Metric, SweepError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,9 +71,28 @@ def loop_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
     runs.write_status(run_dir, "done", "finished")
 
 
+def once_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
+    """Opens its folder as the training loops do; its first attempt writes a checkpoint and then its process dies
+    (``os._exit``, as under SIGKILL or the OOM killer: no exception, status.json stays "running"); a later
+    attempt continues from that checkpoint and finishes."""
+    from common.lifecycle import open_run
+
+    first = not calls(run_dir)
+    with open(run_dir / "calls.txt", "a", encoding="utf-8") as f:
+        f.write(f"resume={resume}\n")
+    open_run(run_dir, {"seed": cell.seed, **cell.overrides_dict}, resume, None)
+    if first:
+        runs.save_checkpoint(run_dir / "checkpoints", 10, {"x": [1.0]}, {"step": 10})
+        os._exit(3)
+    assert runs.latest_checkpoint(run_dir / "checkpoints")[1] == {"step": 10}  # what the first attempt left
+    runs.write_status(run_dir, "done", "finished")
+
+
 def dispatch_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
-    """``bad*`` methods raise, ``crash*`` kill their process, ``loop*`` open their folder as the training
-    loops do, the others succeed."""
+    """``bad*`` methods raise, ``crash*`` kill their process, ``once*`` kill it on their first attempt only,
+    ``loop*`` open their folder as the training loops do, the others succeed."""
+    if cell.method.startswith("once"):
+        return once_run(cell, budget, run_dir, resume)
     if cell.method.startswith("crash"):
         os._exit(3)  # like a segfault or the OOM killer: no exception, no status written
     if cell.method.startswith("sleep"):  # a long cell: says which process runs it, then works for a minute
@@ -79,6 +100,11 @@ def dispatch_run(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
         time.sleep(60)
     if cell.method.startswith("loop"):
         return loop_run(cell, budget, run_dir, resume)
+    if cell.method.startswith("jax"):  # a cell that computes with JAX (its backend running) and starts a subprocess
+        import jax.numpy as jnp
+
+        float(jnp.ones(3).sum())
+        subprocess.run(["true"], check=True, preexec_fn=lambda: None)  # (a preexec_fn runs the at-fork hooks)
     (bad_run if cell.method.startswith("bad") else ok_run)(cell, budget, run_dir, resume)
 
 
@@ -215,7 +241,7 @@ def test_entry_point_discovery_and_name_clash(monkeypatch):
     a, b = make_experiment("alpha"), make_experiment("beta")
     eps = [FakeEntryPoint("ch3", "papers.naf:EXPERIMENTS", {"alpha": a}),
            FakeEntryPoint("ch4", "papers.qprop:EXPERIMENTS", {"beta": b})]
-    monkeypatch.setattr(sweep._md, "entry_points", lambda group: eps if group == sweep.ENTRY_POINT_GROUP else [])
+    monkeypatch.setattr(grid._md, "entry_points", lambda group: eps if group == sweep.ENTRY_POINT_GROUP else [])
     assert sweep.discover_experiments() == {"alpha": a, "beta": b}
     assert sweep.get_experiment("beta") is b
     eps.append(FakeEntryPoint("ch5", "papers.tdm:EXPERIMENTS", {"alpha": a}))
@@ -254,6 +280,7 @@ def test_process_sweep_runs_unfinished_resumes_records_failures(tmp_path, capsys
     assert sweep.main(argv, experiments={"toy": exp}) == 1  # a cell failed -> non-zero
     out = capsys.readouterr().out
     assert "done 2, failed 2, remaining 0" in out
+    assert re.search(r"done +testpaper/toy/point/good/seed0 in \d+:\d\d:\d\d \| done \d, failed \d, remaining \d", out)
     assert "summary: 0 skipped (already done), 2 done, 2 not done, of 4 cells" in out
     good = [c for c in exp.cells("smoke") if c.method == "good"]
     bad = [c for c in exp.cells("smoke") if c.method == "bad"]
@@ -398,6 +425,48 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, capsys):
     assert "done 1, failed 1" in out.out and "different config" in out.out + out.err
 
 
+def test_a_cell_run_again_after_its_worker_was_killed_continues_that_run(tmp_path, monkeypatch):
+    """The same job run a second time after its first attempt's process died with a checkpoint written (what a
+    Ray task retried after its worker was killed does) resumes that run: whether to resume is decided when the
+    cell starts, from its folder, not when the job was built for a new folder (it used to be refused with
+    RunExistsError, leaving "running")."""
+    for k in sweep.thread_env(1):  # run_cell sets the thread limits in this process: undone after the test
+        monkeypatch.delenv(k, raising=False)
+    (cell,) = make_experiment(methods=("once",), seeds=(0,)).cells("smoke")
+    d = cell.run_dir(tmp_path)
+    job = sweep.CellJob(cell, "smoke", RUN_FN, str(d), threads=1, capture_output=False, sys_path=tuple(sys.path))
+    first = multiprocessing.get_context("spawn").Process(target=sweep.run_cell, args=(job,))
+    first.start()
+    first.join(120)
+    assert first.exitcode == 3 and calls(d) == ["resume=False"]  # (else the second attempt below would exit pytest)
+    assert runs.read_status(d)["state"] == "running" and runs.lock_holder(d)["pid"] == first.pid
+    o = sweep.run_cell(job)
+    assert (o.state, o.resumed) == ("done", True), o.message
+    assert calls(d) == ["resume=False", "resume=True"] and runs.read_status(d)["state"] == "done"
+    again = sweep.run_cell(job)  # a third attempt (a retry of a task that had finished) finds it done, runs nothing
+    assert again.state == "done" and calls(d) == ["resume=False", "resume=True"]
+
+
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_a_sweep_cell_whose_worker_is_killed_mid_run_is_resumed_by_its_retry(tmp_path, monkeypatch, capsys, backend):
+    """A worker killed after the cell's first checkpoint: the process backend reruns the cell alone, Ray retries
+    the task (max_retries=1); either way the second attempt continues the run in the folder the first left."""
+    if backend == "ray":
+        pytest.importorskip("ray", reason="ray is an optional extra (requirements/test.txt); not installed")
+        monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+        monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
+    exp = make_experiment(methods=("once",), seeds=(0,))
+    root = tmp_path / "runs"
+    rc = sweep.main(["toy", "--budget", "smoke", "--backend", backend, "--workers", "1", "--runs-root", str(root)],
+                    experiments={"toy": exp})
+    out = capsys.readouterr().out
+    (cell,) = exp.cells("smoke")
+    d = cell.run_dir(root)
+    assert rc == 0, out + (d / "sweep.log").read_text()
+    assert calls(d) == ["resume=False", "resume=True"] and runs.read_status(d)["state"] == "done"
+    assert "1 done, 0 not done, of 1 cells" in out
+
+
 def test_runs_of_another_budget_are_refused(tmp_path):
     exp = make_experiment()
     d = exp.cells("local")[0].run_dir(tmp_path)
@@ -440,3 +509,64 @@ def test_a_local_ray_instance_binds_to_the_loopback_address(monkeypatch):
         assert ray.util.get_node_ip_address() == sweep.LOOPBACK
     finally:
         ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- failing fast, quietly
+
+
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:  # a port the kernel just handed out and nothing listens on once it is closed
+        s.bind((sweep.LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+_DRIVER = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import jax.numpy as jnp
+float(jnp.ones(2).sum())  # the driver has JAX running, as after importing the chapters' experiments
+import test_sweep as T
+from common import sweep
+exp = T.make_experiment(methods=tuple(sys.argv[3].split(",")), seeds=(0,))
+sys.exit(sweep.main(["toy", "--budget", "smoke", "--runs-root", sys.argv[2], *sys.argv[4:]], experiments={"toy": exp}))
+"""
+
+
+def _driver(tmp_path, methods: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+           "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    return subprocess.run([sys.executable, "-W", "default", "-c", _DRIVER, str(Path(__file__).parent),
+                           str(tmp_path / "runs"), methods, *args],
+                          check=False, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_an_unreachable_ray_address_fails_at_once_in_one_line(tmp_path):
+    """--address at a closed port: one ``error:`` line within seconds, before Ray is imported (no Ray warnings), and
+    no run folder written; ``ray.init`` itself would retry the address for minutes."""
+    t0 = time.monotonic()
+    p = _driver(tmp_path, "good", "--backend", "ray", "--address", f"{sweep.LOOPBACK}:{_closed_port()}", timeout=60)
+    took = time.monotonic() - t0
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert took < 10, took
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: no Ray cluster reachable at '127.0.0.1:"), p.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_no_fork_warning_from_a_sweep_whose_driver_and_cells_run_jax(tmp_path, backend):
+    """JAX warns "os.fork() was called" when a process that has JAX running forks: a Ray backend's ``ray.init``
+    (Ray starts its programs through a ``preexec_fn``, which runs the at-fork hooks) after the driver imported the
+    experiments. Neither the sweep's stderr nor a cell's sweep.log has it, on either backend; a cell's own fork
+    still warns in its log (the check sees the warning where there is one)."""
+    if backend == "ray":
+        pytest.importorskip("ray", reason="ray is an optional extra (requirements/test.txt); not installed")
+    p = _driver(tmp_path, "good,jax", "--backend", backend, "--workers", "2")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "os.fork() was called" not in p.stderr + p.stdout, p.stderr
+    logs = {c.method: (c.run_dir(tmp_path / "runs") / "sweep.log").read_text()
+            for c in make_experiment(methods=("good", "jax"), seeds=(0,)).cells("smoke")}
+    assert "os.fork() was called" not in logs["good"], logs["good"]
+    assert "os.fork() was called" in logs["jax"], logs["jax"]  # the cell's own preexec_fn fork, in its own log

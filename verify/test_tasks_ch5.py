@@ -1,4 +1,4 @@
-"""Chapter 5 (TDM) tasks against thesis B.1.6 and REFERENCE.md, with hand-computed rewards.
+"""Chapter 5 (TDM) tasks against thesis B.1.6 and the authors' code (rlkit v0.1.2), with hand-computed rewards.
 
 The generic conventions (check_env, seeding, truncation, state, simulate, linearize,
 compute_reward == step reward) are checked for these tasks in verify/test_tasks_core.py;
@@ -52,7 +52,7 @@ def test_b16_sizes_horizons_and_goal_layout(name, horizon, obs_dim, act_dim, goa
 @pytest.mark.parametrize("name", CH5)
 def test_physics_options_and_goal_in_state(name):
     env = tasks.make(name, seed=1)
-    assert env.model.opt.timestep == 0.01 and env.frame_skip == 5  # REFERENCE.md
+    assert env.model.opt.timestep == 0.01 and env.frame_skip == 5  # rlkit v0.1.2 reacher_7dof
     obs, _ = env.reset()
     state = env.get_state()
     # The goal is part of the simulator state: restoring a state restores its goal.
@@ -96,7 +96,7 @@ def test_reacher7dof_targets_are_reachable_tip_positions():
         goal = obs["desired_goal"].astype(np.float64)
         q_goal = env.goal[:7]
         assert np.all(q_goal >= lo) and np.all(q_goal <= hi)
-        assert np.all(goal[7:14] == 0.0)  # goal velocities zero (REFERENCE.md)
+        assert np.all(goal[7:14] == 0.0)  # goal velocities zero (rlkit v0.1.2 reacher_7dof)
         # put the arm at the goal joint angles: the tip is at the target
         state = env.get_state()
         state[state_slice(env.model, "qpos")] = q_goal
@@ -272,7 +272,7 @@ def test_ant_gear_30_rk4_and_reward(name):
     env = tasks.make(name, seed=0)
     m = env.model
     np.testing.assert_array_equal(m.actuator_gear[:, 0], np.full(8, 30.0))  # B.1.6
-    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4  # REFERENCE.md
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4  # rlkit v0.1.2's ant
     gym_ant = tasks.make("Ant-v5", seed=0).model
     np.testing.assert_array_equal(m.body_mass[: gym_ant.nbody], gym_ant.body_mass)
     env.reset()

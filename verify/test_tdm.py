@@ -446,7 +446,7 @@ def test_reacher_planner_picks_the_best_candidate():
     angles within the limits, velocities 0; the action is pi at that candidate (to 1e-4: float32 vs float64).
     act(explore=False) is choose with the key folded with t."""
     agent = make_tdm("reacher7dof", {"goal_candidates": 50, "extraction": "eq_5_8"},
-                     {"actor_hidden": (32, 32), "critic_hidden": (32, 32)})  # the preset is Eq. 5.9 (issue 16)
+                     {"actor_hidden": (32, 32), "critic_hidden": (32, 32)})  # the preset is Eq. 5.9
     assert agent.plan == goals.planner("reacher7dof", "eq_5_8", 50)
     p = agent.plan
     assert p.kind == "reacher_free" and p.n_candidates == 50

@@ -1,4 +1,4 @@
-"""Chapter 5's generated result blocks (RESULTS.md) against their committed data, and the tools that make them
+"""Chapter 5's generated result blocks (RESULTS.md, REPORT.md) against their committed data, and the tools that make them
 (``papers/tdm_iclr18/diagnosis_runs.py``)."""
 
 from __future__ import annotations
@@ -20,15 +20,25 @@ BLOCKS = {
     "diagnosis": ["table", str(RES / "diagnosis" / "iclr_point.csv"), "--at", "1000", "3000", "5000", "10000", "20000"],
     "compute": ["costs", str(RES / "compute.csv")],
     "fig_5_2_vs_authors": ["compare", str(RES / "fig_5_2_curves.csv"), str(RES / "authors" / "fig_5_2_readoff.csv")],
+    "fig_5_3b_vs_authors": ["compare", str(RES / "fig_5_3b_curves.csv"), str(RES / "authors" / "fig_5_3b_readoff.csv")],
 }
 
 
-@pytest.mark.parametrize("block", sorted(BLOCKS))
-def test_every_generated_block_matches_its_data(block):
-    page = CH5 / "RESULTS.md"
-    assert dr.main([*BLOCKS[block], "--page", str(page), "--block", block, "--check"]) == 0, (
-        f"RESULTS.md block {block!r} differs from its data: rerun `python -m papers.tdm_iclr18.diagnosis_runs "
-        f"{' '.join(BLOCKS[block])} --page papers/tdm_iclr18/RESULTS.md --block {block}`")
+PAGES = ("RESULTS.md", "REPORT.md")
+PAGE_BLOCKS = [(page, block) for page in PAGES for block in sorted(BLOCKS)
+               if dr.block_markers(block)[0] in (CH5 / page).read_text(encoding="utf-8")]
+
+
+def test_the_pages_hold_every_block():
+    assert {b for _, b in PAGE_BLOCKS} == set(BLOCKS)
+
+
+@pytest.mark.parametrize("page, block", PAGE_BLOCKS)
+def test_every_generated_block_matches_its_data(page, block):
+    path = CH5 / page
+    assert dr.main([*BLOCKS[block], "--page", str(path), "--block", block, "--check"]) == 0, (
+        f"{page} block {block!r} differs from its data: rerun `python -m papers.tdm_iclr18.diagnosis_runs "
+        f"{' '.join(BLOCKS[block])} --page papers/tdm_iclr18/{page} --block {block}`")
 
 
 def _csv(path: Path, rows: list[str]) -> Path:

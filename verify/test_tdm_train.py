@@ -38,7 +38,7 @@ def short_run(request, tmp_path_factory):
 @pytest.mark.parametrize("method", ["tdm", "ddpg", "model_based", "her", "ddpg_sparse"])
 def test_first_updates_regression(method, tmp_path, num_regression):
     """Each method's first 40 updates through the real loop, pinned at a tolerance that holds across
-    instruction sets (verify/pins.py; 600-step curves differed between CPU models: issue 20)."""
+    instruction sets (verify/pins.py; 600-step curves differed between CPU models)."""
     d = tmp_path / "run"
     pins.FIRST_UPDATES[f"tdm_{method}"](d)
     num_regression.check(pins.pin_values(d), basename=f"test_first_updates_regression_{method}",
@@ -46,6 +46,7 @@ def test_first_updates_regression(method, tmp_path, num_regression):
 
 
 @pytest.mark.portable
+@pytest.mark.timeout(1800)  # 400-540 s on one core of the idle 2-core machine: past the default 600 s beside other work
 def test_tdm_gets_better_on_the_reacher(tmp_path):
     """TDM learns the 7-DoF reacher through the real loop: the "rlkit" configuration's point (I = 25, Eq. 5.9,
     Huber, 25% rollout goals) with per-update Polyak targets, 3,000 env steps; the best of the last three final

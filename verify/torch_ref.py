@@ -1,5 +1,5 @@
 """Torch pieces shared by the tests that cross-check a JAX learner's losses and gradients against an
-independent torch implementation (DESIGN.md: torch appears only in verify/)."""
+independent torch implementation (torch appears only in verify/)."""
 
 import jax
 import numpy as np

@@ -1,4 +1,4 @@
-"""MuJoCo task suite of all three chapters (tracker issue 3).
+"""MuJoCo task suite of all three chapters.
 
 Public API::
 

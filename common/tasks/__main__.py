@@ -1,4 +1,4 @@
-"""Look at the tasks (issue 3 item 6).
+"""Look at the tasks.
 
     python -m common.tasks list
     MUJOCO_GL=egl python -m common.tasks show NAME [--out DIR] [--steps N] [--seed S] [--policy scripted]

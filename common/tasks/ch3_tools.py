@@ -4,7 +4,7 @@ Commands
 --------
 ``calibrate [--episodes N] [--seed S] [--tasks a,b]``
     Random-agent score of every chapter-3 task beside Table 3.2's "-"
-    column (issue 3 item 2): the undiscounted episode return of uniform
+    column: the undiscounted episode return of uniform
     random actions (``common.tasks.random_score``), mean and standard
     deviation over ``N`` episodes, with the ratio ours / thesis.
 ``layout``

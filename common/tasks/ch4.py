@@ -3,11 +3,11 @@
 The thesis ran ``HalfCheetah-v1``, ``Ant-v1``, ``Walker2d-v1`` (its "Walker-v1")
 and ``Humanoid-v1`` of OpenAI Gym on mujoco-py (4.4, Table 4.2); those
 versions need the retired mujoco-py and MuJoCo 1.x, so we use gymnasium's
-current ``-v5`` versions of the same robots (issue 3 item 4). The
-differences we know of are listed in ``common/tasks/README.md``. The lead's
+current ``-v5`` versions of the same robots. The
+differences we know of are listed in ``common/tasks/README.md``. The shared
 DDPG demo also needs ``Reacher-v5`` and ``InvertedPendulum-v5``, and
-``Hopper-v5`` is registered beside them (Q-Prop's Table 1 tasks,
-REFERENCE.md).
+``Hopper-v5`` is registered beside them (tasks of the Q-Prop
+paper's Table 1).
 
 Each class is gymnasium's own environment class (reward, termination, reset
 noise and observation untouched, built with its default arguments) with our

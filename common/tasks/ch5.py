@@ -1,7 +1,7 @@
 """Chapter 5 (TDM, 5.5 and B.1.6) tasks: five goal-conditioned MuJoCo tasks.
 
 =============  =====================================================================
-name           task (thesis B.1.6; REFERENCE.md "Chapter 5" for the authors' code)
+name           task (thesis B.1.6; the authors' code: rlkit v0.1.2)
 =============  =====================================================================
 reacher7dof    7-DoF arm (gym pusher/striker arm) reaches a random reachable tip target
 pusher2d       3-DoF planar arm pushes a puck to a random target (two-stage reward)
@@ -23,7 +23,7 @@ Horizons (B.1.6): 50 for pusher and the ants, 100 for the others.
 ``terminated`` is always False (see ``GoalTask``).
 
 Where the thesis and the authors' code disagree, the thesis gives the default
-and the other value is a named option (DESIGN.md): ``ant_pos`` samples the
+and the other value is a named option: ``ant_pos`` samples the
 target from a 6-by-6 square (B.1.6; ``goal_half_width=3``) while the authors'
 code used U(-6, 6)^2 (``goal_half_width=6``); ``ant_posvel`` uses a 1-by-1
 square and a 0.05-by-0.05 velocity box (``goal_pos_half_width=0.5``,
@@ -52,7 +52,7 @@ _GYM_ASSETS = os.path.join(os.path.dirname(_gym_mujoco.__file__), "assets")
 
 
 class Reacher7Dof(GoalTask):
-    """7-DoF reacher (B.1.6 "7-DoF reacher"; REFERENCE.md: 17-D obs, gravity 0,
+    """7-DoF reacher (B.1.6 "7-DoF reacher"; rlkit v0.1.2 reacher_7dof: 17-D obs, gravity 0,
     dt 0.01, frame_skip 5, goals uniform within joint limits, goal velocities 0).
 
     * Model: ``assets/ch5_reacher7dof.xml``, the arm of gym's pusher/striker with
@@ -425,7 +425,7 @@ def _ant_edit(nuserdata: int, marker_size: float):
 class _Ant(GoalTask):
     """Common part of the two ant tasks (B.1.6 "Ant").
 
-    Model: gym's ``ant.xml`` (RK4, dt 0.01; frame_skip 5, REFERENCE.md) with
+    Model: gym's ``ant.xml`` (RK4, dt 0.01; frame_skip 5 as rlkit v0.1.2's ant) with
     every motor gear 30 instead of 150. Observation: qpos (15: torso xyz,
     torso quaternion, 8 joint angles) and qvel (14), without gym's contact
     forces. Start: gym's (qpos + U(-0.1, 0.1), qvel + 0.1 N(0, 1)). Horizon 50.
@@ -495,8 +495,8 @@ class AntPosVel(_Ant):
     """Ant to a target torso xy and xy-velocity (B.1.6 target-position-and-velocity task).
 
     Observation (31): qpos (15), qvel (14) and the torso's xy displacement over
-    the last environment step (REFERENCE.md: "velocity as displacement per
-    step"); the xy at the start of the step is kept in ``data.userdata[4:6]``
+    the last environment step (velocity as displacement per step, as rlkit
+    v0.1.2's ant); the xy at the start of the step is kept in ``data.userdata[4:6]``
     so the observation stays a function of ``get_state()``. Goal (4): torso
     x, y, dx, dy (observation indices 0, 1, 29, 30), weights 0.1, 0.1, 0.9,
     0.9 (B.1.6). Target position uniform in ``[-goal_pos_half_width, +]^2``

@@ -3,7 +3,7 @@
 Chapter modules register their tasks at import (``common/tasks/ch3.py``,
 ``ch4.py``, ``ch5.py``); ``common.tasks`` imports all of them. Also the two
 measurement helpers every chapter shares: ``random_score`` (the
-random-agent column of Table 3.2, issue 3 item 2) and ``bench_steps`` (env
+random-agent column of Table 3.2) and ``bench_steps`` (env
 steps/s beside the raw ``mj_step`` rate, for ``make bench``).
 """
 

@@ -52,11 +52,13 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from common import methods, runs, tasks
+from common.api import dims
 from common.config import ConfigError, hp, replace, validate
 from common.lifecycle import Lifecycle
 from common.loop import Carry, action_map, evaluate, metric_means, metric_zeros, scan_updates
 from common.methods import Method, lookup
 from common.replay import replay_add_batch, replay_from_host, replay_init, replay_to_host, transition_spec
+from common.sweep import Grid
 from papers.naf_icml16 import hparams
 from papers.naf_icml16.naf import NAF
 
@@ -84,7 +86,7 @@ class AsyncConfig:
     eval_episodes: int = hp(10, lo=1)
     checkpoint_every_updates: int = hp(10_000, lo=1)  # updates
     progress_every_s: float = hp(30.0, lo=0.0)
-    # ours (issue 17): where the collectors run. "process": spawned processes on this machine, parameters through
+    # ours: where the collectors run. "process": spawned processes on this machine, parameters through
     # shared memory; "ray": Ray actors (local instance, or the cluster at `address`), parameters through the
     # object store; the trainer, its rates and its updates are the same code in both.
     # "sync": the synchronous control (the same workers stepped in the trainer's process at the same update-to-data
@@ -103,18 +105,11 @@ class AsyncConfig:
 
 def obs_fn(obs) -> np.ndarray:
     """The network input: the 7-DoF reacher's 17-D observation plus the target's xyz (20-D, as the ICRA
-    2017 simulated reaching state, REFERENCE.md: "7 joint angles, their velocities, end-effector position
+    2017 simulated reaching state (Gu, Holly et al., ICRA 2017): "7 joint angles, their velocities, end-effector position
     and target position"); other tasks: ``common.loop.flat_obs``."""
     if isinstance(obs, dict):
         return np.concatenate([obs["observation"], obs["desired_goal"][-3:]]).astype(np.float32)
     return np.asarray(obs, np.float32)
-
-
-def _dims(task: str) -> tuple[int, int]:
-    env = tasks.make(task, seed=0)
-    dims = obs_fn(env.reset(seed=0)[0]).shape[0], int(np.prod(env.action_space.shape))
-    env.close()
-    return dims
 
 
 def _policy_tree(state):
@@ -133,7 +128,7 @@ class Stepper:
 
     def __init__(self, k: int, agent_cfg: dict, cfg: dict, seed: int):
         self.k, self.cfg = k, AsyncConfig(**cfg)
-        self.agent = NAF(hparams.NAFConfig(**agent_cfg), *_dims(self.cfg.task))
+        self.agent = NAF(hparams.NAFConfig(**agent_cfg), *dims(functools.partial(tasks.make, self.cfg.task), obs_fn))
         self.state = self.agent.init(jax.random.PRNGKey(seed))
         self._unravel = ravel_pytree(_policy_tree(self.state))[1]
         self._act = jax.jit(self.agent.act, static_argnames=("explore",))
@@ -465,7 +460,7 @@ def run_async(agent_cfg: hparams.NAFConfig, cfg: AsyncConfig, run_dir: str | Pat
                           progress_every_s=cfg.progress_every_s)
     if life.finished is not None:
         return life.finished
-    obs_dim, act_dim = _dims(cfg.task)
+    obs_dim, act_dim = dims(functools.partial(tasks.make, cfg.task), obs_fn)
     agent = NAF(agent_cfg, obs_dim, act_dim)
     greedy = jax.jit(lambda st, o: agent.act(st, o, False)[1])
 
@@ -625,12 +620,30 @@ def run_cell(cell, budget: str, run_dir: Path, resume: bool) -> None:
     methods.run_cell(METHODS, cell, budget, run_dir, resume)
 
 
+# Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
+# (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 5 seeds; run
+# one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
+# With the synchronous control at each one's update-to-data ratio (not throttled: minutes a run).
+EXPERIMENT = "fig_3_7"
+_GRID_METHODS = ("w1", "w2", "w4", "w1-sync", "w2-sync", "w4-sync")
+_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every_updates": 1_500,
+          "async.eval_episodes": 5, "async.checkpoint_every_updates": 15_000}
+GRIDS: dict[str, Grid] = {
+    "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
+                  overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
+                             "async.eval_every_updates": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
+    "local": Grid(("reacher7dof",), _GRID_METHODS, (0, 1, 2, 3, 4), overrides=_LOCAL),  # = experiments.LOCAL_SEEDS
+    "paper": Grid(("reacher7dof",), _GRID_METHODS, (0, 1, 2, 3, 4),
+                  overrides={**_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every_updates": 30_000}),
+}
+"""fig_3_7's cells per budget, of :data:`METHODS`; ``papers.naf_icml16.experiments`` registers the experiment
+(named :data:`EXPERIMENT`, run by :func:`run_cell`) and :func:`report` reads its done runs."""
+
+
 def _done_runs(root: Path, budget: str) -> dict[int, list[dict]]:
     """workers -> metrics (``runs.read_metrics``) of the done fig_3_7 runs of ``budget`` under ``root``."""
-    from papers.naf_icml16.experiments import EXPERIMENTS
-
     by_w: dict[int, list] = {}
-    for cell in EXPERIMENTS["fig_3_7"].cells(budget):
+    for cell in GRIDS[budget].cells("naf_icml16", EXPERIMENT):
         d = cell.run_dir(root)
         status = runs.read_status(d) if d.exists() else None
         if status is not None and status.get("state") == "done":

@@ -1,4 +1,4 @@
-"""Pick each domain's best 3.3.1 sweep point from a screening report (issue 17 item 3).
+"""Pick each domain's best 3.3.1 sweep point from a screening report.
 
 The thesis "report[s] the best performance for each domain in Table 3.2" over its sweep (3.3.1).
 ``screen_3_2`` runs a reduced sweep at a short budget; its report CSV (``python -m common.report screen_3_2
@@ -7,8 +7,8 @@ algorithm), keeps the point with the highest seed-mean best test reward (ties: f
 5% of it, then the name), and writes the choice as JSON for ``table_3_2_best``
 (:data:`papers.naf_icml16.experiments.BEST_POINTS_FILE`)::
 
-    python -m papers.naf_icml16.best_points papers/naf_icml16/results/issue17/screen_3_2.csv \\
-        --out papers/naf_icml16/results/issue17/screen_3_2_best.json
+    python -m papers.naf_icml16.best_points papers/naf_icml16/results/bn_diagnosis_and_screen/screen_3_2.csv \\
+        --out papers/naf_icml16/results/bn_diagnosis_and_screen/screen_3_2_best.json
 
 The JSON also lists every screened point's score, so the choice can be read beside the alternatives.
 """

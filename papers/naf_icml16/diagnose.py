@@ -1,4 +1,4 @@
-"""Issue 17: the batch-norm diagnostics of NAF runs (``NAFConfig.bn_diagnostics``) at the rows that matter.
+"""The batch-norm diagnostics of NAF runs (``NAFConfig.bn_diagnostics``) at the rows that matter.
 
     python -m papers.naf_icml16.diagnose RUN_DIR [RUN_DIR ...] [--out bn_summary.csv]
     python -m papers.naf_icml16.diagnose --by-method RUNS_ROOT/naf_icml16/diag_bn/reacher_single/*/seed* [--out F]

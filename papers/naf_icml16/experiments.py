@@ -36,8 +36,7 @@ from common.experiments import run_ddpg_cfg
 from common.loop import LoopConfig, flat_obs, run
 from common.methods import Method, lookup
 from common.sweep import Cell, Experiment, Grid, Metric
-from papers.naf_icml16 import hparams
-from papers.naf_icml16.async_naf import METHODS as ASYNC_METHODS
+from papers.naf_icml16 import async_naf, hparams
 from papers.naf_icml16.naf import NAF
 
 METRIC_NAMES = ("loss", "q_mean", "v_mean", "log_l_diag_max")
@@ -133,8 +132,8 @@ def _alg2_presets(task: str, *, label: str, model: str) -> dict:
     return {"naf": mb_agent_config(), "mb": mb_config(label, base_task(task)[0], model=model), "loop": LoopConfig()}
 
 
-# Issue 17's batch-norm readings, each relative to the reading before the issue (batch norm on every layer's input,
-# V'(s') in eval mode): "bneval" that reading itself (bn_target_mode "train" is the default since issue 17);
+# The batch-norm readings, each relative to the first one we ran (batch norm on every layer's input, V'(s') in
+# eval mode): "bneval" that reading itself (bn_target_mode "train" is the default: RESULTS.md, batch-normed NAF);
 # batch norm on hidden-layer inputs only; V'(s') with batch statistics (of s' alone, or of one forward over [s; s']);
 # the author's rllab++ code (its placement, eval-mode targets); mixed real/imagined minibatches (10:1).
 _EVAL = {"bn_target_mode": "eval"}
@@ -148,7 +147,7 @@ def _algorithm_2() -> dict[str, Method]:
     (``imagination.MODELS``; NAF alone, ``naf_mb``, with the true model, which it never calls), each also with batch
     norm off (``-bn0``, against 3.3.2's fixed "on"); the grids' variants (imagination off after 20 episodes, 3.3.3;
     TVLG under Levine & Abbeel 2014's GMM prior, ``common.tvlg``, or fitted to the last 20 real episodes, ``-pool20``;
-    issue 17's batch-norm fixes, :data:`BN_FIXES`); and
+    the batch-norm readings, :data:`BN_FIXES`); and
     the grids' short names ``naf[-<variant>]`` for ``naf_mb-true[-<variant>]`` (Table 3.3's "-")."""
     from common.tvlg import TVLGConfig
     from papers.naf_icml16.imagination import MODELS
@@ -168,7 +167,7 @@ def _algorithm_2() -> dict[str, Method]:
     for name, base, changes in (("imr-tvlg-off20", "imr-tvlg", {"mb": {"imagination_off_episode": 20}}),
                                 ("imr-tvlg-gmm", "imr-tvlg", gmm), ("imr-tvlg-gmm-bn0", "imr-tvlg-bn0", gmm),
                                 ("imr-tvlg-pool20", "imr-tvlg", {"mb": {"tvlg": TVLGConfig(pool_episodes=20)}}),
-                                # issue 17 item 2: each TVLG fit also at l = 5 (Fig. 3.4's gripper length)
+                                # each TVLG fit also at l = 5 (Fig. 3.4's gripper length)
                                 *((f"{b}-l5", b, {"mb": {"rollout_length": 5}})
                                   for b in ("imr-tvlg", "imr-tvlg-gmm", "imr-tvlg-pool20")),
                                 *((f"{b}-{f}", b, c) for b in ("naf_mb-true", "imr-true", "imr-tvlg")
@@ -245,8 +244,8 @@ def _grid(budget: str, task_list, methods, seeds, **kw) -> Grid:
 
 
 _LOCAL_TASKS = ("cartpole", "reacher", "peg")
-# Local grids of the learning experiments run 5 seeds (issue 15: a verdict needs intervals over at least 5;
-# the committed results of earlier sessions have 3). The thesis's own seed counts are not given for chapter 3.
+# Local grids of the learning experiments run 5 seeds (a verdict needs intervals over at least 5;
+# some committed results have 3). The thesis's own seed counts are not given for chapter 3.
 LOCAL_SEEDS = (0, 1, 2, 3, 4)
 _TABLE_3_2_GRIDS = {
     "smoke": _grid("smoke", ("cartpole",), ("ddpg", "naf"), (0,)),
@@ -275,11 +274,11 @@ _SWEEP_GRIDS = {
     "paper": _grid("paper", TASKS, SWEEP_METHODS, (0, 1, 2)),
 }
 
-# Issue 17 item 3: Table 3.2 beyond one sweep point. Screening (screen_3_2): the 3.3.1 sweep at two values of each
+# Table 3.2 beyond one sweep point. Screening (screen_3_2): the 3.3.1 sweep at two values of each
 # of its three dimensions (batch norm off / on x Adam lr 1e-4 / 1e-3 x OU sigma 0.1 / 0.3: 8 points; lr 1e-2 and
 # sigma 1.0, the sweep's extremes, cut), NAF and DDPG, on reacher, peg, cartpole and on cheetah and walker2d (the
 # thesis's two domains where DDPG wins), 2 seeds at half the local episodes. papers.naf_icml16.best_points then
-# picks each (domain, algorithm)'s best point from the screening's report (results/issue17/screen_3_2_best.json),
+# picks each (domain, algorithm)'s best point from the screening's report (results/bn_diagnosis_and_screen/screen_3_2_best.json),
 # and table_3_2_best runs those points at the local budget with LOCAL_SEEDS.
 SCREEN_POINTS = tuple((bn, lr, noise) for bn in (False, True) for lr in (1e-4, 1e-3) for noise in (0.1, 0.3))
 SCREEN_METHODS = tuple(_point_name(a, *pt) for a in ("naf", "ddpg") for pt in SCREEN_POINTS)
@@ -300,7 +299,7 @@ _SCREEN_GRIDS = {
                   task_overrides={t: _screen_overrides(t) for t in SCREEN_TASKS}),
     "paper": _grid("paper", SCREEN_TASKS, SCREEN_METHODS, (0, 1)),
 }
-BEST_POINTS_FILE = Path(__file__).parent / "results" / "issue17" / "screen_3_2_best.json"
+BEST_POINTS_FILE = Path(__file__).parent / "results" / "bn_diagnosis_and_screen" / "screen_3_2_best.json"
 
 
 def table_3_2_best_grids(best: Mapping[str, Mapping[str, str]]) -> dict[str, Grid]:
@@ -347,7 +346,7 @@ def _episodes(task: str, n: int) -> dict:
 _FIG_3_4_LOCAL_EPISODES = {"naf": 200, "imr-true": 60, "imr-tvlg": 60, "imr-tvlg-off20": 60,
                            "naf-bn0": 200, "imr-true-bn0": 60, "imr-tvlg-bn0": 60, "imr-nn-bn0": 60,
                            "ilqg_0.5-true-bn0": 100, "imr_ilqg_0.5-true-bn0": 60, "imr-tvlg-gmm-bn0": 60,
-                           # issue 17 item 2 (batch norm on, its default fixed): the three TVLG fits at l = 10 and 5
+                           # batch norm on, at its fixed default: the three TVLG fits at l = 10 and 5
                            "imr-tvlg-gmm": 60, "imr-tvlg-pool20": 60,
                            "imr-tvlg-l5": 60, "imr-tvlg-gmm-l5": 60, "imr-tvlg-pool20-l5": 60}
 _FIG_3_4_GRIDS = {
@@ -362,9 +361,9 @@ _FIG_3_4_GRIDS = {
                                   for t in ("reacher_single", "gripper_single")},
                   exclude=(("gripper_single", "ilqg_0.5-true"), ("gripper_single", "imr_ilqg_0.5-true"))),
 }
-# Issue 17 item 1: plain batch-normed NAF (Algorithm 2's "naf" cell of fig_3_4: 3.3.2's fixed batch norm, the
-# model-based hyperparameters, no model) under each batch-norm reading of BN_FIXES ("naf-bneval": the reading before
-# the issue, the cell named "naf" in session 6's runs), the batch-norm diagnostics logged in every run.
+# Plain batch-normed NAF (Algorithm 2's "naf" cell of fig_3_4: 3.3.2's fixed batch norm, the
+# model-based hyperparameters, no model) under each batch-norm reading of BN_FIXES ("naf-bneval": the first reading we
+# ran, the cell named "naf" in fig_3_4's first runs), the batch-norm diagnostics logged in every run.
 # Local: fig_3_4's 200 episodes of the single-target reacher (30,000 steps, 150,000 updates; the unfixed runs'
 # q_mean turned positive at 57k-90k updates).
 BN_FIX_METHODS = ("naf-bneval", "naf-bnhidden", "naf-bntrain", "naf-bnjoint", "naf-bnrllab")
@@ -399,21 +398,9 @@ _TABLE_3_3 = {"reacher": ((-0.488, 740), (-0.449, 670), (-0.448, 450), (-0.426, 
 TABLE_3_3_NUMBERS = {(t, m): {"best_return": b, "episodes_to_within": e}
                      for t, row in _TABLE_3_3.items() for m, (b, e) in zip(_TABLE_3_3_METHODS, row, strict=True)}
 
-# Fig. 3.7 (asynchronous NAF, 3.4.1): 1, 2, 4 workers on the 7-DoF reacher. Local: the robots' own rates
-# (20 Hz collectors, trainer at most 100 updates/s, time_scale 1), 30,000 updates (5 minutes), 5 seeds; run
-# one cell at a time (--workers 1: the rates are wall-clock rates). Paper: 3 x longer, 5 seeds.
-# With the synchronous control at each one's update-to-data ratio (issue 17; not throttled: minutes a run).
-_ASYNC_METHODS = ("w1", "w2", "w4", "w1-sync", "w2-sync", "w4-sync")
-_ASYNC_LOCAL = {"async.time_scale": 1.0, "async.total_updates": 30_000, "async.eval_every_updates": 1_500,
-                "async.eval_episodes": 5, "async.checkpoint_every_updates": 15_000}
-_FIG_3_7_GRIDS = {
-    "smoke": Grid(("reacher7dof",), ("w1", "w2"), (0,),
-                  overrides={"async.time_scale": 10.0, "async.total_updates": 400, "async.learning_starts": 200,
-                             "async.eval_every_updates": 200, "async.eval_episodes": 2, "async.progress_every_s": 0.0}),
-    "local": Grid(("reacher7dof",), _ASYNC_METHODS, LOCAL_SEEDS, overrides=_ASYNC_LOCAL),
-    "paper": Grid(("reacher7dof",), _ASYNC_METHODS, (0, 1, 2, 3, 4),
-                  overrides={**_ASYNC_LOCAL, "async.total_updates": 90_000, "async.checkpoint_every_updates": 30_000}),
-}
+# Fig. 3.7 (asynchronous NAF): its methods and grids are async_naf.METHODS and async_naf.GRIDS, next to the
+# plot that reads its runs.
+
 
 def _experiment(name: str, grids: dict[str, Grid], source: str, description: str, run: str = "experiments:run_cell",
                 methods: Mapping[str, Method] = ALGORITHM_1, **kw) -> Experiment:
@@ -435,7 +422,7 @@ def _table_3_2_best() -> tuple[Experiment, ...]:
         raise ConfigError(f"{BEST_POINTS_FILE}: not a best_points file ({type(e).__name__}: {e}); rewrite it with "
                           "python -m papers.naf_icml16.best_points SCREEN_CSV --out FILE") from e
     return (_experiment("table_3_2_best", table_3_2_best_grids(best), "Table 3.2", "Table 3.2 at each domain's best "
-                        "point of the screen_3_2 sweep (issue 17)", paper_numbers=table_3_2_best_numbers(best)),)
+                        "point of the screen_3_2 sweep", paper_numbers=table_3_2_best_numbers(best)),)
 
 
 EXPERIMENTS = {e.name: e for e in (
@@ -445,18 +432,18 @@ EXPERIMENTS = {e.name: e for e in (
                 "Fig. 3.3: NAF vs NAF-P (precision-term OU innovations from step 50,000) vs DDPG"),
     _experiment("sweep_3_3_1", _SWEEP_GRIDS, "Table 3.2",
                 "3.3.1 sweep: batch norm x Adam lr {1e-4, 1e-3, 1e-2} x noise {0.1, 0.3, 1.0}"),
-    _experiment("screen_3_2", _SCREEN_GRIDS, "Table 3.2", "Issue 17: the 3.3.1 sweep reduced to 8 points (batch norm x "
+    _experiment("screen_3_2", _SCREEN_GRIDS, "Table 3.2", "the 3.3.1 sweep reduced to 8 points (batch norm x "
                 "lr {1e-4, 1e-3} x noise {0.1, 0.3}), NAF and DDPG, 2 seeds at half the local episodes"),
     *_table_3_2_best(),
     _experiment("fig_3_4", _FIG_3_4_GRIDS, "Fig. 3.4", "Fig. 3.4: Algorithm 2 on single-target reacher / gripper: NAF "
                 "vs iLQG mixing vs imagination rollouts (true, TVLG, NN models)", **_ALG2),
-    _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "Issue 17: plain batch-normed NAF (Algorithm 2, no model) under "
+    _experiment("diag_bn", _DIAG_BN_GRIDS, "Fig. 3.4", "plain batch-normed NAF (Algorithm 2, no model) under "
                 "each batch-norm reading (V'(s') in eval / train / joint mode, hidden-layer BN, rllab++'s placement), "
                 "BN diagnostics logged",
                 **_ALG2),
-    _experiment("fig_3_7", _FIG_3_7_GRIDS, "Fig. 3.7", "Fig. 3.7: asynchronous NAF with 1, 2, 4 collector processes on "
-                "the 7-DoF reacher (python -m papers.naf_icml16.async_naf plots it)", run="async_naf:run_cell",
-                methods=ASYNC_METHODS),
+    _experiment(async_naf.EXPERIMENT, async_naf.GRIDS, "Fig. 3.7", "Fig. 3.7: asynchronous NAF with 1, 2, 4 collector "
+                "processes on the 7-DoF reacher (python -m papers.naf_icml16.async_naf plots it)", run="async_naf:run_cell",
+                methods=async_naf.METHODS),
     _experiment("table_3_3", _TABLE_3_3_GRIDS, "Table 3.3", "Table 3.3: best-case model-based acceleration with true "
                 "dynamics (MPC exploration)", paper_numbers=TABLE_3_3_NUMBERS, **_ALG2),
 )}

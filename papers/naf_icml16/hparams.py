@@ -5,10 +5,10 @@ for both methods (3.3), the NAF-P switch-on step (Fig. 3.3) and the sweep space 
 norm on/off, Adam lr in {1e-4, 1e-3, 1e-2}, exploration noise scale in {0.1, 0.3, 1.0}), of which
 Table 3.2 reports the best per domain. It does not give the best point per domain, so there are
 no per-task presets: every task uses the dataclass defaults, i.e. the sweep point the chapter's
-model-based experiments fix (lr 1e-3, noise 0.3; REFERENCE.md), with batch norm off (Algorithm 1
+model-based experiments fix (lr 1e-3, noise 0.3; 3.3.2), with batch norm off (Algorithm 1
 has none; the on/off choice is a sweep axis). The values the thesis leaves open (minibatch,
-gamma, tau, replay size, OU theta) are the DDPG paper's (Lillicrap et al. 2016, supp. 7), as
-REFERENCE.md lists them; the chapter README tabulates every choice.
+gamma, tau, replay size, OU theta) are the DDPG paper's (Lillicrap et al. 2016, supp. 7); the
+chapter README tabulates every choice.
 
 DDPG, the comparison method, is :class:`common.ddpg.DDPGConfig` with preset ``ch3`` (2x200 ReLU,
 I = 5; the rest the DDPG paper's), and at a sweep point its batch norm, Adam rates and noise scale
@@ -29,19 +29,19 @@ BN_TARGET_MODES = ("eval", "train", "joint")  # NAFConfig.bn_target_mode
 
 @dataclass(frozen=True)
 class NAFConfig:
-    """NAF hyperparameters. Thesis values are cited; where it is silent, DDPG-paper values (REFERENCE.md)."""
+    """NAF hyperparameters. Thesis values are cited; where it is silent, DDPG-paper values (supp. 7)."""
 
     hidden: tuple[int, ...] = hp((200, 200), lo=1)  # 3.3: "two layers of 200 ReLU" for each of V, L, mu
     shared_torso: bool = False  # 3.3 reads as one network per output (default); True: one torso, three heads
     batch_norm: bool = False  # 3.3.1: swept on/off (Algorithm 1 has none: off by default); placement ours, README
     bn_decay: float = hp(0.99, lo=0.0, hi=1.0, lo_open=True)  # ours: running-statistics decay per update (thesis silent)
     # Which layer inputs batch norm normalizes (batch_norm only; the thesis says nowhere). "all": the input of every
-    # layer, the linear output layer's included (ours until issue 17). "hidden": the state input and the hidden
+    # layer, the linear output layer's included (ours). "hidden": the state input and the hidden
     # layers' inputs, not the output layer's, so a train-mode V's batch mean is not pinned to b_out + w_out . offset.
     # Reading: the DDPG paper (supp. 7) normalizes "the state input and all layers of the mu network and all layers of
     # the Q network prior to the action input"; V, L and mu are all parts of NAF's Q. "rllab": the author's rllab++
     # NAFMLPQFunction (sandbox/rocky/tf/q_functions/naf_mlp_q_function.py): batch norm before every hidden layer of
-    # the V, L and mu branches and before mu's output layer, none before V's and L's output layers. Issue 17.
+    # the V, L and mu branches and before mu's output layer, none before V's and L's output layers.
     bn_layers: str = hp("all", choices=BN_LAYERS)
     # Batch-norm mode of the bootstrap V'(s') (batch_norm only; the thesis is silent). "train" (default): the target
     # network on the s' minibatch with that minibatch's statistics (target_stats neither read nor updated by it). The
@@ -49,13 +49,13 @@ class NAFConfig:
     # testing (in our case, during exploration or evaluation)", so a forward made in training, the target's included,
     # uses the minibatch's statistics. "eval": running statistics (target_stats), as acting and evaluation; rllab++'s
     # DDPG computes its targets so (target_qf.get_qval, compiled with deterministic=True), and with it plain
-    # batch-normed NAF diverged in every seed of issue 17's diag_bn (RESULTS.md); the default until issue 17.
+    # batch-normed NAF diverged in every seed of diag_bn (RESULTS.md); RESULTS.md's "Fig. 3.4 / Table 3.3" runs used it.
     # "joint": the online network's loss forward and the target network's forward both run on [s; s'] (2 x batch_size
     # rows) in train mode, so Q(s, a) and V'(s') are normalized over the same rows, each network with its own weights
     # (the online running statistics then move towards the joint batch's). See NAF.bootstrap_value.
     bn_target_mode: str = hp("train", choices=BN_TARGET_MODES)
     # Extra update metrics (NAF.metric_names): bn_target_gap, bn_mode_gap, per-layer batch/running variance log-ratios
-    # and mean shifts. Diagnostics only: off by default so default runs' metrics.csv keep their columns. Ours (issue 17).
+    # and mean shifts. Diagnostics only: off by default so default runs' metrics.csv keep their columns. Ours.
     bn_diagnostics: bool = False
     lr: float = hp(1e-3, lo=0.0, hi=1.0, lo_open=True)  # 3.3.1 sweeps {1e-4, 1e-3, 1e-2}; 1e-3: model-based runs, rllab++ qf lr
     gamma: float = hp(0.99, lo=0.0, hi=1.0)  # thesis silent; DDPG paper supp. 7 and rllab++: 0.99

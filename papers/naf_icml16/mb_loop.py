@@ -114,7 +114,7 @@ class MBNAFConfig:
     nn_fit_steps: int = hp(1000, lo=1)  # Adam steps per refit (every n episodes, on all real data); ours
     # Algorithm 2 reads "a random minibatch of m transitions I l times from R_f and I times from R": each minibatch
     # purely imagined or purely real (default), so batch norm's running statistics are ~l/(l+1) from imagined
-    # data. True (ours, issue 17): the same sampled rows re-partitioned (mix_minibatches) so every minibatch holds
+    # data. True (ours): the same sampled rows re-partitioned (mix_minibatches) so every minibatch holds
     # the step's real:imagined proportion (1:l); same number of updates, same rows in total.
     mix_minibatches: bool = False
 

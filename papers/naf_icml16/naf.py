@@ -23,11 +23,11 @@ Networks (3.3): "two layers of 200 ReLU to produce each of the output parameters
 function V, the advantage matrix L, and the mean mu": by default three separate 2x200 networks;
 ``shared_torso`` is the option of one 2x200 network with all outputs on its last layer.
 ``batch_norm`` (swept on/off in 3.3.1; the thesis does not say where) normalizes by default the input of every
-layer of every network; see the README for the train/test-mode choices. Issue 17's options:
+layer of every network; see the README for the train/test-mode choices. Options:
 ``bn_layers = "hidden"`` leaves the output layers' inputs unnormalized, ``"rllab"`` is the placement of the
 author's rllab++ NAF Q-function (no batch norm on V's and L's output-layer inputs, one on mu's);
 ``bn_target_mode`` is the batch-norm mode of the bootstrap V'(s') (:meth:`NAF.bootstrap_value`): by default
-"train", the minibatch's statistics (issue 17: the eval-mode target, rllab++'s, diverged); ``bn_diagnostics``
+"train", the minibatch's statistics (the eval-mode target, rllab++'s, diverged in every diag_bn seed); ``bn_diagnostics``
 adds the metrics of :meth:`NAF.bn_diagnostics`.
 """
 
@@ -274,7 +274,7 @@ class NAF:
         return new, metrics
 
     def bn_diagnostics(self, state: NAFState, batch: dict, stats: dict) -> dict:
-        """Issue 17's batch-norm diagnostics of one update (names: :attr:`metric_names`); ``state`` is the state before
+        """The batch-norm diagnostics of one update (names: :attr:`metric_names`); ``state`` is the state before
         the update, ``stats`` the online running statistics after the loss's forward.
 
         - ``bn_target_gap``: mean over the minibatch of the V'(s') the target uses (:meth:`bootstrap_value`) minus

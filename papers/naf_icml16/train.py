@@ -13,7 +13,7 @@ comparison, preset ``ch3``), the 3.3.1 sweep points (``naf-bn1-lr0.001-noise0.3`
 Algorithm 2 (3.2) as ``<label>-<model>``: labels ``naf_mb`` (NAF alone with the model-based
 hyperparameters), ``ilqg_0.5``, ``imr``, ``imr_ilqg_0.5``, ``imr_ilqg_1``, models ``true``, ``tvlg``,
 ``nn``, each also with ``-bn0`` (batch norm off), and the grids' variants (``imr-tvlg-off20``,
-``imr-tvlg-gmm``, issue 17's batch-norm readings ``-bneval`` / ``-bnhidden`` / ``-bntrain`` / ``-bnjoint`` /
+``imr-tvlg-gmm``, the batch-norm readings ``-bneval`` / ``-bnhidden`` / ``-bntrain`` / ``-bnjoint`` /
 ``-bnrllab`` / ``-mix``); their settings are
 ``--mb.*`` and NAF's ``--naf.*`` with batch norm on (``--mb.imagination-off-episode N`` switches imagination off). Tasks: the ten Table 3.1
 domains and 3.3.3's single-target variants ``reacher_single``, ``gripper_single``. A run writes its folder

@@ -1,4 +1,4 @@
-"""The effective nu of IPG runs, measured from the two terms of Algorithm 3 line 12 (issue 18).
+"""The effective nu of IPG runs, measured from the two terms of Algorithm 3 line 12.
 
 Line 12's gradient is ``g = g_lr + g_q``: the likelihood-ratio term (weight 1 - nu, on the
 standardized learning signal, A.4.1) and the critic term (weight b = nu without a control variate, 1

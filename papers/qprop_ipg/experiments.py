@@ -86,7 +86,7 @@ def _ddpg_loop(budget: dict) -> dict:
     return {"ddpg": {"loop.eval_every": 25_000, "loop.eval_episodes": 3, "loop.checkpoint_every": 100_000, **budget}}
 
 
-# issue 18: the shared off-policy loop runs DDPG at ~190 env steps/s on the 2-core VM (make bench), about 45 min
+# The shared off-policy loop runs DDPG at ~190 env steps/s on the 2-core VM (make bench), about 45 min
 # per 500,000-step run, so at the local budget Fig. 4.1b's DDPG cells run the first 100,000 env steps only (a cut
 # stated beside its curve in RESULTS.md; measured on Ant, 2.5-7 min a run, so 500,000 would take 13-35 min). The
 # paper budget runs all 10M.
@@ -107,18 +107,18 @@ def single_run_overrides(budget: str, method: str) -> dict:
 
 TABLE_4_2_METHODS = tuple(m for m in hparams.METHODS if m.endswith(("-pi", "-rand"))
                           and m.rsplit("-", 1)[0] in hparams.TABLE_4_2_ROWS)  # the thesis's rows only
-# issue 18: every Table 4.2 row on HalfCheetah (the thesis's IPG-cv-nu=0.2 with beta = pi is the one row
+# Every Table 4.2 row on HalfCheetah (the thesis's IPG-cv-nu=0.2 with beta = pi is the one row
 # where its nu = 0.2 beats Q-Prop there), plus Q-Prop with standard eta (unbiased) beside the conservative preset
 LOCAL_TABLE_METHODS = ("trpo-pi", "qprop-pi", "qprop_standard-pi", "ipg_nu0.2-pi", "ipg_nu0.2-rand",
                        "ipg_cv_nu0.2-pi", "ipg_cv_nu0.2-rand", "ipg_nu1-pi", "ipg_nu1-rand")
-# issue 18: Ant (Table 4.2's second column) for the thesis's best rows there, TRPO, Q-Prop and IPG-nu=0.2 (beta = pi);
+# Ant (Table 4.2's second column) for the thesis's best rows there, TRPO, Q-Prop and IPG-nu=0.2 (beta = pi);
 # Q-Prop's Ant cells are the same runs as fig_4_1b's (same config and budget)
 LOCAL_ANT_METHODS = ("trpo-pi", "qprop-pi", "ipg_nu0.2-pi")
 FIG_4_1A_METHODS = ("qprop-pi", "ipg_beta_rand05000", "ipg_beta_rand30000", "ipg_beta_last30000")
 FIG_4_1B_METHODS = ("ipg_nu1-pi", "ipg_nu1-ou", "ddpg", "qprop-pi")
 FIG_4_2_METHODS = ("ipg_cv_nu0.2-pi", "qprop-pi", "trpo-pi")
 SEEDS = (0, 1, 2)  # 4.4: "results presented for the average over three seeds" (the paper budget)
-LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at least 5 seeds
+LOCAL_SEEDS = (0, 1, 2, 3, 4)  # local verdicts need intervals over at least 5 seeds
 
 
 def _grids(tasks: tuple[str, ...], methods: tuple[str, ...], local_tasks: tuple[str, ...],

@@ -11,7 +11,7 @@ One policy iteration, after a batch B of whole episodes has been collected with 
     line 11  D = s_1:M from B (beta = pi) or R (uniform / most recent)
     l. 12-13 grad J ~ mean(grad log pi l) + mean(b grad Qbar_w(s_m)), applied by a TRPO step
 
-as the surrogate loss (REFERENCE.md) minimized by :func:`papers.qprop_ipg.trpo.trust_region_step`:
+as the surrogate loss (rllab++'s form) minimized by :func:`papers.qprop_ipg.trpo.trust_region_step`:
 
     L(theta) = -mean_B[ pi_theta(a|s) / pi_old(a|s) * l ] - mean_D[ b(s) * Qbar_theta(s) ]
 
@@ -23,7 +23,7 @@ as Eq. 4.5's second approximation moves the correction to beta's states (``offpo
 1 instead, as rllab++ does).
 
 Control variates (``cv``):
-- ``taylor`` (Q-Prop, Gu et al. 2017, REFERENCE.md): first-order expansion of Q_w around the mean,
+- ``taylor`` (Q-Prop, Gu et al. 2017): first-order expansion of Q_w around the mean,
   A_bar(s, a) = grad_a Q_w(s, mu(s)) . (a - mu(s)) and Qbar_theta(s) = Q_w(s, mu_theta(s)).
 - ``reparam`` (IPG-cv, A.4.1): A_bar(s, a) = Q_w(s, a) - Qbar(s) and Qbar_theta(s) =
   E_eps Q_w(s, mu_theta(s) + sigma_theta eps), each expectation by m = 1 reparameterized sample.
@@ -51,7 +51,7 @@ from papers.qprop_ipg.hparams import IPGConfig
 
 # ----------------------------------------------------------------------------- critic Q_w
 def q_init(key: jax.Array, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> list:
-    """Q_w(s, a): ReLU MLP, the action joining at the 2nd hidden layer (REFERENCE.md; DDPG init)."""
+    """Q_w(s, a): ReLU MLP, the action joining at the 2nd hidden layer (rllab++; DDPG init)."""
     return mlp_init(key, obs_dim, hidden, 1, extra_dim=act_dim, extra_at=1)
 
 
@@ -72,7 +72,7 @@ def critic_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: IPGConfig) -> C
 
 def critic_loss(params: list, target: list, policy: dict, b: dict, gamma: float) -> jax.Array:
     """DDPG's Q fitting (Eqs. 2.28-2.29) with the current policy's mean at s' and no target policy
-    (REFERENCE.md). Only termination stops the bootstrap: a time-limit end is not terminal."""
+    (rllab++'s critic target). Only termination stops the bootstrap: a time-limit end is not terminal."""
     a_next = trpo.policy_mean(policy, b["next_obs"])
     y = b["reward"] + gamma * (1.0 - b["terminated"]) * q_value(target, b["next_obs"], a_next)
     return jnp.mean((q_value(params, b["obs"], b["action"]) - jax.lax.stop_gradient(y)) ** 2)
@@ -103,7 +103,7 @@ def store(replay: Replay, batch: dict) -> Replay:
 
 # ----------------------------------------------------------------------------- baseline and GAE (host, float64)
 def baseline_features(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """rllab's linear feature baseline (REFERENCE.md): [clip(o, +-10), o^2, t/100, (t/100)^2, (t/100)^3, 1]."""
+    """rllab's linear feature baseline: [clip(o, +-10), o^2, t/100, (t/100)^2, (t/100)^3, 1]."""
     o = np.clip(np.asarray(obs, np.float64), -10.0, 10.0)
     al = (np.asarray(t, np.float64) / 100.0)[:, None]
     return np.concatenate([o, o * o, al, al ** 2, al ** 3, np.ones_like(al)], axis=1)
@@ -237,7 +237,7 @@ def policy_update(cfg: IPGConfig, policy: dict, critic: list, cv_critic: list, r
 
     new, info = trpo.trust_region_step(loss, mean_kl, policy, cfg.step_size, cfg.cg_iters, cfg.cg_damping,
                                        cfg.backtrack_ratio, cfg.max_backtracks)  # line 13
-    # the two terms of line 12 at theta_old, as the step sees them (issue 18: the effective nu is measured,
+    # the two terms of line 12 at theta_old, as the step sees them (the effective nu is measured,
     # not inferred): Euclidean norms in parameter space and their cosine (0 when either term is 0)
     g_lr = ravel_pytree(jax.grad(lr_term)(policy))[0]
     g_q = ravel_pytree(jax.grad(critic_term)(policy))[0]

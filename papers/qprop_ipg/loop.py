@@ -193,7 +193,7 @@ def run_ipg(task: str, cfg: IPGConfig, loop: BatchLoopConfig, run_dir: str | Pat
         pre_fit, closs = None, np.nan  # closs stays NaN while no critic is fitted (TRPO, R below its minimum)
         if cfg.uses_critic:
             replay = store_j(replay, pad_batch(paths, pad))
-            if cfg.cv_before_fit:  # rllab++'s order (REFERENCE.md): A_bar from the critic before this fit
+            if cfg.cv_before_fit:  # rllab++'s order (rllab/sampler/base.py): A_bar from the critic before this fit
                 pre_fit = jax.tree_util.tree_map(jnp.copy, state.critic.params)
         ready = cfg.uses_critic and int(replay.size) >= cfg.critic_min_pool
         if ready:

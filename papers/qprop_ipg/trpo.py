@@ -1,9 +1,9 @@
 """The Gaussian policy of chapter 4 and the TRPO trust-region step (Schulman et al. 2015; thesis A.4.1).
 
 Policy (A.4.1): pi_theta(a|s) = N(mu_theta(s), Sigma_theta), mu a 100-50 tanh MLP with a linear
-output, Sigma diagonal and state-independent, log-std learned (initialized at std 1, REFERENCE.md).
+output, Sigma diagonal and state-independent, log-std learned (initialized at std 1, as rllab++).
 
-Step (REFERENCE.md, the rllab++ ConjugateGradientOptimizer): minimize a surrogate loss L(theta)
+Step (the rllab++ ConjugateGradientOptimizer): minimize a surrogate loss L(theta)
 subject to mean_s KL(pi_old(.|s) || pi_theta(.|s)) <= delta:
 
     g = grad L(theta_old);  x = H^-1 g by conjugate gradient (10 iterations), H the Hessian of the

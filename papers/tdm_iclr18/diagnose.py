@@ -1,4 +1,4 @@
-"""Diagnosis experiments for TDM on a trained checkpoint (issue 16; RESULTS.md "Diagnosis"), each seconds.
+"""Diagnosis experiments for TDM on a trained checkpoint (RESULTS.md "Diagnosis"), each seconds.
 
     python -m papers.tdm_iclr18.diagnose reward-share RUN_DIR     # what the L1 reward and the TD error consist of
     python -m papers.tdm_iclr18.diagnose rank RUN_DIR             # can f rank Eq. 5.8's candidates?

@@ -154,8 +154,8 @@ def run_cell(cell: Cell, budget: str, run_dir: Path, resume: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- budgets
-# smoke: seconds. local: the authors' reacher budget (rlkit's reacher_7dof example: 10,000 env steps at
-# I = 25, REFERENCE.md; 100 reacher / 200 pusher episodes), evaluation every 1,000 steps on 5 test
+# smoke: seconds. local: the authors' reacher budget (rlkit v0.1.2's reacher_7dof example: 10,000 env steps
+# at I = 25; 100 reacher / 200 pusher episodes), evaluation every 1,000 steps on 5 test
 # episodes, TDM at its presets' I and 1,000 Eq. 5.8 candidates where Eq. 5.8 is used (B.1.6: 10,000).
 # paper: Fig. 5.2's x axes (up to a few 100k steps).
 SMOKE_LOOP = {"loop.total_steps": 400, "loop.learning_starts": 200, "loop.eval_every": 200,
@@ -175,7 +175,7 @@ def tdm_loop(configuration: str = hparams.DEFAULT_CONFIGURATION) -> dict:
 
 SMOKE_TDM = {"ddpg.updates_per_step": 2, "tdm.goal_candidates": 64}
 SMOKE_MB = {"mb.norm_rollouts": 2, "mb.n_sequences": 32}
-LOCAL_SEEDS = (0, 1, 2, 3, 4)  # issue 15: local verdicts need intervals over at least 5 seeds
+LOCAL_SEEDS = (0, 1, 2, 3, 4)  # local verdicts need intervals over at least 5 seeds
 PAPER_SEEDS = (0, 1, 2)  # Fig. 5.2: "mean across 3 random seeds"
 
 

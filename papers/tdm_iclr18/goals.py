@@ -7,9 +7,9 @@ Network input. Every chapter-5 method of this folder sees one flat vector per st
 
 ``s`` the task's state (``obs["observation"]``), ``g`` the episode's desired goal and ``t`` the
 step index within the episode (0 .. H-1), added by the :class:`StepIndex` wrapper. TDM needs
-``t`` twice: for the rollout's tau schedule (REFERENCE.md: tau starts at max_tau, counts down
-by one per step and wraps after 0) and, in the replay, to find the end of a transition's episode
-when it relabels goals with future states (B.1.1). The dense DDPG baseline keeps the plain
+``t`` twice: for the rollout's tau schedule (rlkit v0.1.2 rlkit/torch/tdm/tdm.py: tau starts at
+max_tau, counts down by one per step and wraps after 0) and, in the replay, to find the end of a
+transition's episode when it relabels goals with future states (B.1.1). The dense DDPG baseline keeps the plain
 ``[s | g]`` input (``common.loop.flat_obs``).
 
 r_c in JAX (:func:`task_reward`): the same function as each task's ``compute_reward``

@@ -6,8 +6,8 @@ sparse reward ``r = -1[d(phi(s'), g) > eps]`` with ``d`` the task's distance (th
 tip-to-target, the pusher's puck-to-target, the weighted L1 of cheetah and the ants), polyak
 0.95 (B.1.3) and the penalty ``action_l2 * mean(preactivation^2)`` on the policy's pre-tanh
 output (B.1.2-B.1.3, "as in Andrychowicz et al. (2017)"). HER relabels 80% of the sampled goals
-with a future state of the same episode (rlkit's "k = 4", REFERENCE.md; the machinery is TDM's
-:func:`papers.tdm_iclr18.tdm.future_goal_index`); DDPG-sparse keeps every rollout goal.
+with a future state of the same episode (rlkit v0.1.2's "k = 4", rlkit/torch/tdm/her_replay_buffer.py;
+the machinery is TDM's :func:`papers.tdm_iclr18.tdm.future_goal_index`); DDPG-sparse keeps every rollout goal.
 Everything else is DDPG (preset ch5): :class:`HER` passes DDPG's critic loss and its own actor loss
 to :func:`common.ddpg.update_step`, and acts with :func:`common.ddpg.act`.
 """
@@ -38,7 +38,7 @@ METHODS = ("her", "ddpg_sparse")
 class HERConfig:
     """What HER / DDPG-sparse add to DDPG (preset ch5)."""
 
-    future_fraction: float = hp(0.8, lo=0.0, hi=1.0)  # rlkit HER: 80% future goals, 20% rollout goals (REFERENCE.md); 0 = DDPG-sparse
+    future_fraction: float = hp(0.8, lo=0.0, hi=1.0)  # rlkit v0.1.2 HER: 80% future goals, 20% rollout goals; 0 = DDPG-sparse
     success_eps: float = hp(0.05, lo=0.0, lo_open=True)  # ours (thesis silent): HER's Fetch threshold 0.05 on the task distance
     action_l2: float = hp(1.0, lo=0.0)  # B.1.2: tuned in {0, 0.01, 1}; 1 is Andrychowicz et al.'s value
 

@@ -36,10 +36,10 @@ class TDMConfig:
     loss: str = hp("mse", choices=LOSSES)  # Algorithm 4 line 11: squared error (rlkit: Huber, delta 1)
     extraction: str = hp("auto", choices=EXTRACTIONS)  # B.1.6: Eq. 5.8 for reacher and pusher, Eq. 5.9 otherwise
     goal_candidates: int = hp(10_000, lo=1)  # B.1.6: "sample 10,000 different vectors and choose the best value"
-    # The rollout's tau at episode step t. "cycle": max_tau, max_tau - 1, ..., 0, max_tau, ... (rlkit, REFERENCE.md);
+    # The rollout's tau at episode step t. "cycle": max_tau, max_tau - 1, ..., 0, max_tau, ... (rlkit v0.1.2 rlkit/torch/tdm/tdm.py);
     # "remaining": min(max_tau, H - 1 - t), Algorithm 4 line 4's MPC(r_c, s_t, Q, T - t), so the last action has tau 0.
     tau_schedule: str = hp("cycle", choices=TAU_SCHEDULES)
-    # How tau enters Q and pi. "raw": the integer as a scalar input (rlkit, REFERENCE.md); "scaled": tau / max_tau in
+    # How tau enters Q and pi. "raw": the integer as a scalar input (rlkit v0.1.2 rlkit/torch/tdm/networks.py); "scaled": tau / max_tau in
     # [0, 1] (named option; RESULTS.md "Diagnosis": with raw tau the critic's second layer is dead at tau = max_tau).
     tau_input: str = hp("raw", choices=TAU_INPUTS)
 

@@ -216,11 +216,6 @@ class ModelBased:
         lay = self.lay
         return 3 * mlp_flops(lay.obs_dim + lay.act_dim, self.cfg.hidden, lay.obs_dim, self.cfg.batch_size)
 
-    def act_flops(self) -> int:
-        """Matmul FLOPs of one planning call: n_sequences x plan_horizon model forward passes."""
-        lay, c = self.lay, self.cfg
-        return mlp_flops(lay.obs_dim + lay.act_dim, c.hidden, lay.obs_dim, c.n_sequences * c.plan_horizon)
-
 
 def run_mb(task: str, seed: int, overrides: dict, loop_cfg: LoopConfig, run_dir: str | Path, resume: bool,
            record: dict, meta: dict | None = None) -> dict:

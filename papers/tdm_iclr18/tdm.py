@@ -14,10 +14,11 @@ episode is treated as terminal, and tau - 1 is used in the bootstrap otherwise):
 Vectorized supervision (default, 5.3.1 / B.1.5) regresses each Q_j on y_j, loss
 mean_m sum_j (Q_j - y_j)^2; the scalar ablation regresses Q on sum_j y_j. The policy
 pi(s, g, tau) (tanh output) maximizes sum_j Q_j (DDPG's actor step). tau is a raw scalar input of
-Q and pi (REFERENCE.md). Everything else is DDPG's (``common/ddpg.py``): :class:`TDM` passes its
-own critic parameterization and losses to DDPG's :func:`~common.ddpg.update_step` (Algorithm 4
-line 12), and has its own minibatch sampler (line 9: every sampled transition gets a new goal and
-a new tau) and action choice (line 4: Eq. 5.8 or 5.9, then DDPG's exploration noise).
+Q and pi (rlkit v0.1.2 rlkit/torch/tdm/networks.py; AUTHORS_CODE.md, "tau input"). Everything
+else is DDPG's (``common/ddpg.py``): :class:`TDM` passes its own critic parameterization and
+losses to DDPG's :func:`~common.ddpg.update_step` (Algorithm 4 line 12), and has its own minibatch
+sampler (line 9: every sampled transition gets a new goal and a new tau) and action choice (line 4:
+Eq. 5.8 or 5.9, then DDPG's exploration noise).
 
 Inputs are the layout of :mod:`papers.tdm_iclr18.goals`: replay rows hold ``[s | g | t]``; the
 sampler rewrites them into network inputs ``[s | g' | tau]`` and ``[s' | g' | tau - 1]``.
@@ -171,7 +172,7 @@ class TDM:
 
     # ------------------------------------------------------------------ acting (Algorithm 4 lines 4-5)
     def rollout_tau(self, t: jax.Array) -> jax.Array:
-        """tau at episode step ``t``: ``cycle`` max_tau, max_tau - 1, ..., 0, max_tau, ... (REFERENCE.md);
+        """tau at episode step ``t``: ``cycle`` max_tau, max_tau - 1, ..., 0, max_tau, ... (rlkit v0.1.2 rlkit/torch/tdm/tdm.py);
         ``remaining`` min(max_tau, H - 1 - t) (Algorithm 4 line 4: the horizon left, 0 at the last step)."""
         t = t.astype(jnp.int32)
         if self.tdm.tau_schedule == "remaining":

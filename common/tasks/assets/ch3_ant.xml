@@ -6,7 +6,7 @@
   on the diagonals, each with a hip yaw joint and a knee pitch joint), with
   our own dimensions: torso radius 0.25 m, thigh 0.28 m, shin 0.4 m (both
   along the diagonal), capsule radius 0.08 m, density 5 (torso + legs about
-  0.9 kg), gear 30 as in the TDM ant of REFERENCE.md.  The target is a flat,
+  0.9 kg), gear 30 as in TDM's ant (rlkit v0.1.2).  The target is a flat,
   non-colliding marker on the floor (mocap body "target").
 -->
 <mujoco model="ch3_ant">

@@ -10,7 +10,7 @@
   marker (visual only); a "tip" site midway between the two finger tips; the
   motors take controls in [-1, 1] with gear 2, i.e. the same +-2 torque range
   as pusher's ctrlrange -2..2 with gear 1.
-  Options as B.1.6 / REFERENCE.md: gravity 0, timestep 0.01 (frame_skip 5 in
+  Options as B.1.6 / the authors' rlkit v0.1.2 reacher_7dof: gravity 0, timestep 0.01 (frame_skip 5 in
   ch5.py).
 -->
 <mujoco model="ch5_reacher7dof">
