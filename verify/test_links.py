@@ -72,9 +72,10 @@ def test_every_cited_repository_path_exists():
 
 def test_the_checks_find_a_broken_link_and_a_missing_file(tmp_path):
     page = tmp_path / "p.md"
+    gone = "common/" + "no_such_module.py"  # (split, so that this file itself cites no missing path)
     page.write_text("[ok](p.md) [gone](nothere.md#x) ![img](img.png) [web](https://example.org) [a](#anchor)\n"
-                    "see `common/no_such_module.py` and `common/loop.py`\n")
+                    f"see `{gone}` and `common/loop.py`\n")
     assert broken_links(page) == ["nothere.md#x", "img.png"]
-    assert missing_citations(page) == ["common/no_such_module.py"]
+    assert missing_citations(page) == [gone]
     page.write_text("as the team's REFERENCE.md says; see README.md\n")
     assert missing_citations(page, {"README.md"}) == ["REFERENCE.md"]
